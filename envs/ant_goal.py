@@ -1,0 +1,345 @@
+"""Goal-conditioned ant on a layout: the single env (`AntGoalEnv`) and the native vector env
+(`AntGoalVectorEnv`). Both run the same batched core (`AntGoalSims`), so N single envs and one
+vector env of N produce identical numbers for the same seeds and actions.
+
+Observation (29,): p_goal - p_torso (2, m) + qpos[2:] (13: z, quaternion, 8 hinge angles)
++ qvel (14). Brax's ant observation also carried contact forces in the installed QDax; we leave
+them out (they need mj_rnePostConstraint). Action (8,): motor commands in [-1, 1].
+"""
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import gymnasium
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from envs.layout import Layout, load_layout
+from envs.model import FRAME_SKIP, build_model
+from envs.reward import RewardConfig, goal_reward_terms, task_reward
+
+OBS_DIM = 29
+ACT_DIM = 8
+RESET_NOISE = 0.1                       # U(-0.1, 0.1) on hinge angles and velocities (Brax v1 ant)
+STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION   # everything mj_step reads, warmstart included
+REWARD_TERMS = ("reward_goal", "reward_ctrl", "reward_orientation", "reward_angvel", "reward_alive",
+                "reward_progress", "reward_success")
+
+
+def _observation_space() -> spaces.Box:
+    return spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
+
+
+def _action_space() -> spaces.Box:
+    return spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+
+
+class AntGoalSims:
+    """N ant simulations of one layout, stepped together; `nthread` threads release the GIL in mj_step.
+
+    Goals: at reset drawn uniformly in a disc of radius `goal_radius` (m) around the start (or set
+    through `set_goal`); with `resample_goal_on_success`, a new goal is drawn around the torso
+    each time one is reached.
+    """
+
+    def __init__(self, layout: Layout, num: int, *, goal_radius: float = 3.0, success_radius: float | None = None,
+                 resample_goal_on_success: bool = False, max_episode_steps: int | None = None,
+                 reward_config: RewardConfig | None = None, integrator: str = "euler", nthread: int = 1):
+        self.layout = layout
+        self.num = num
+        self.model = build_model(layout, integrator)
+        self.datas = [mujoco.MjData(self.model) for _ in range(num)]
+        self.frame_skip = FRAME_SKIP
+        self.dt = self.model.opt.timestep * FRAME_SKIP
+        self.goal_radius = float(goal_radius)
+        self.success_radius = float(layout.success_radius if success_radius is None else success_radius)
+        self.resample_goal_on_success = resample_goal_on_success
+        self.max_episode_steps = int(layout.episode_length if max_episode_steps is None else max_episode_steps)
+        self.reward_config = reward_config or RewardConfig()
+        self.goals = np.zeros((num, 2))
+        self.elapsed = np.zeros(num, dtype=np.int64)
+        self.rngs = [np.random.default_rng() for _ in range(num)]
+        self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        self._pool = ThreadPoolExecutor(nthread) if nthread > 1 and num > 1 else None
+        self._chunks = [c for c in np.array_split(np.arange(num), nthread) if len(c)] if self._pool else None
+
+    # --- state ---------------------------------------------------------------------------------
+    def qpos(self, idx=None) -> np.ndarray:
+        return np.stack([self.datas[i].qpos for i in self._idx(idx)])
+
+    def qvel(self, idx=None) -> np.ndarray:
+        return np.stack([self.datas[i].qvel for i in self._idx(idx)])
+
+    def xy(self, idx=None) -> np.ndarray:
+        """Torso xy (n, 2) in metres."""
+        return np.stack([self.datas[i].qpos[:2] for i in self._idx(idx)])
+
+    def observe(self, idx=None) -> np.ndarray:
+        idx = self._idx(idx)
+        qpos, qvel = self.qpos(idx), self.qvel(idx)
+        return np.concatenate([self.goals[idx] - qpos[:, :2], qpos[:, 2:], qvel], axis=1)
+
+    def get_state(self, idx=None) -> np.ndarray:
+        """Full simulator state (n, state_size): mjSTATE_INTEGRATION, warmstart included."""
+        out = np.empty((len(self._idx(idx)), self.state_size))
+        for row, i in enumerate(self._idx(idx)):
+            mujoco.mj_getState(self.model, self.datas[i], out[row], STATE_SPEC)
+        return out
+
+    def set_state(self, states: np.ndarray, idx=None, elapsed_steps: int = 0) -> None:
+        idx = self._idx(idx)
+        states = np.asarray(states, dtype=np.float64).reshape(len(idx), self.state_size)
+        for row, i in enumerate(idx):
+            mujoco.mj_setState(self.model, self.datas[i], states[row], STATE_SPEC)
+            mujoco.mj_forward(self.model, self.datas[i])
+        self.elapsed[idx] = elapsed_steps
+
+    def set_goal(self, goals, idx=None) -> None:
+        idx = self._idx(idx)
+        self.goals[idx] = np.broadcast_to(np.asarray(goals, dtype=float), (len(idx), 2))
+
+    def seed(self, seeds, idx=None) -> None:
+        for i, s in zip(self._idx(idx), seeds):
+            self.rngs[i] = np.random.default_rng(s)
+
+    def _idx(self, idx) -> np.ndarray:
+        return np.arange(self.num) if idx is None else np.atleast_1d(np.asarray(idx, dtype=np.int64))
+
+    def _disc_goal(self, i: int, center) -> np.ndarray:
+        r = self.goal_radius * np.sqrt(self.rngs[i].uniform())
+        a = self.rngs[i].uniform(0.0, 2.0 * np.pi)
+        return np.asarray(center) + r * np.array([np.cos(a), np.sin(a)])
+
+    # --- reset and step ------------------------------------------------------------------------
+    def reset(self, idx=None, goals=None) -> None:
+        """Reset sims `idx` to the start with reset noise from their own RNGs; new goals."""
+        m = self.model
+        for k, i in enumerate(self._idx(idx)):
+            d, rng = self.datas[i], self.rngs[i]
+            mujoco.mj_resetData(m, d)
+            d.qpos[7:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nq - 7)
+            d.qvel[6:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nv - 6)
+            mujoco.mj_forward(m, d)
+            self.goals[i] = self._disc_goal(i, d.qpos[:2]) if goals is None else np.asarray(goals)[k]
+        self.elapsed[self._idx(idx)] = 0
+
+    def _physics(self, idx: np.ndarray, action: np.ndarray) -> None:
+        m = self.model
+
+        def run(rows):
+            for r in rows:
+                d = self.datas[idx[r]]
+                d.ctrl[:] = action[r]
+                mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+
+        rows = np.arange(len(idx))
+        if self._pool is None or len(idx) < 2:
+            run(rows)
+        else:
+            list(self._pool.map(run, [c for c in np.array_split(rows, len(self._chunks)) if len(c)]))
+
+    def step(self, action: np.ndarray, idx=None):
+        """Step sims `idx` with `action` (n, 8). Returns obs (n, 29), reward, terminated, truncated, info."""
+        idx = self._idx(idx)
+        action = check_action(action, (len(idx), ACT_DIM))
+        xy_before = self.xy(idx)
+        dist_before = np.linalg.norm(self.goals[idx] - xy_before, axis=1)
+        self._physics(idx, action)
+        qpos, qvel = self.qpos(idx), self.qvel(idx)
+        xy = qpos[:, :2]
+        finite = np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1)
+        z_lo, z_hi = self.layout.healthy_z
+        healthy = finite & (qpos[:, 2] >= z_lo) & (qpos[:, 2] <= z_hi)
+        dist = np.linalg.norm(self.goals[idx] - xy, axis=1)
+        success = dist < self.success_radius
+        terms = goal_reward_terms(self.reward_config, dist, dist_before, action, qpos[:, 3:7], qvel[:, 3:6],
+                                  healthy, success, self.dt)
+        reward = np.sum(list(terms.values()), axis=0)
+        self.elapsed[idx] += 1
+        terminated = ~healthy
+        truncated = (self.elapsed[idx] >= self.max_episode_steps) & ~terminated
+        info = dict(terms)
+        info.update(
+            task_reward=task_reward(self.layout.task_reward, self.layout.target, xy_before, xy, action,
+                                    healthy, self.dt),
+            descriptor=self.layout.clip_to_bounds(xy), distance=dist, success=success,
+            goal=self.goals[idx].copy(), xy=xy.copy(),
+        )
+        if self.resample_goal_on_success and success.any():
+            for r in np.flatnonzero(success):
+                self.goals[idx[r]] = self._disc_goal(idx[r], xy[r])
+        obs = np.concatenate([self.goals[idx] - xy, qpos[:, 2:], qvel], axis=1)
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+            self._pool = None
+
+
+def check_action(action, shape) -> np.ndarray:
+    """Refuse wrong shapes and non-finite actions with a clear message; clip to [-1, 1]."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != shape:
+        if a.size == np.prod(shape):
+            a = a.reshape(shape)
+        else:
+            raise ValueError(f"action must have shape {shape} (8 motor commands per env), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("action contains NaN or inf: every motor command must be a finite number in [-1, 1]")
+    return np.clip(a, -1.0, 1.0)
+
+
+class AntGoalEnv(gymnasium.Env):
+    """One goal-conditioned ant (`AntTrap-v0`, `AntMaze-v0`, `AntOpen-v0`).
+
+    `reset(options={"goal": [x, y]})` or `set_goal` sets the goal; otherwise it is drawn in a disc of
+    `goal_radius` around the start. `info` carries each reward term, `task_reward` (the QDax task's),
+    `descriptor` (torso xy clipped to the archive bounds), `distance` and `success`.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, layout: str | Layout = "ant_open", *, goal_radius: float = 3.0,
+                 success_radius: float | None = None, resample_goal_on_success: bool = False,
+                 max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
+                 integrator: str = "euler", render_mode: str | None = None, width: int = 320, height: int = 240):
+        self.layout = load_layout(layout)
+        self.sims = AntGoalSims(self.layout, 1, goal_radius=goal_radius, success_radius=success_radius,
+                                resample_goal_on_success=resample_goal_on_success,
+                                max_episode_steps=max_episode_steps, reward_config=reward_config,
+                                integrator=integrator)
+        self.model, self.data, self.frame_skip = self.sims.model, self.sims.datas[0], FRAME_SKIP
+        self.observation_space = _observation_space()
+        self.action_space = _action_space()
+        self.render_mode = render_mode
+        self._render_size = (height, width)
+        self._renderer = None
+
+    @property
+    def goal(self) -> np.ndarray:
+        return self.sims.goals[0].copy()
+
+    def set_goal(self, goal) -> None:
+        self.sims.set_goal(goal, [0])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self.sims.seed([seed], [0])
+        goal = None if not options or options.get("goal") is None else np.asarray(options["goal"], float)[None]
+        self.sims.reset([0], goals=goal)
+        return self.sims.observe([0])[0], {"goal": self.goal, "descriptor": self.layout.clip_to_bounds(
+            self.sims.xy([0])[0])}
+
+    def step(self, action):
+        obs, rew, term, trunc, info = self.sims.step(np.asarray(action).reshape(1, -1) if np.ndim(action) == 1
+                                                     else action, [0])
+        return obs[0], float(rew[0]), bool(term[0]), bool(trunc[0]), {k: v[0] for k, v in info.items()}
+
+    def get_state(self) -> np.ndarray:
+        return self.sims.get_state([0])[0]
+
+    def set_state(self, state) -> None:
+        self.sims.set_state(state, [0])
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, *self._render_size)
+        self._renderer.update_scene(self.data, camera="track")
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+class AntGoalVectorEnv(VectorEnv):
+    """`num_envs` goal-conditioned ants stepped together in C across `nthread` threads.
+
+    Autoreset is NEXT_STEP (Gymnasium's default): the step after a terminated or truncated one
+    resets that env, ignores its action and returns the first observation with reward 0.
+    `reset(seed=s)` seeds env i with s + i, as `SyncVectorEnv` does, so env i equals a single
+    env reset with seed s + i. Goals and full simulator states are set and read per env.
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 64, layout: str | Layout = "ant_open", *, nthread: int = 2,
+                 goal_radius: float = 3.0, success_radius: float | None = None,
+                 resample_goal_on_success: bool = False, max_episode_steps: int | None = None,
+                 reward_config: RewardConfig | None = None, integrator: str = "euler", **_ignored):
+        self.layout = load_layout(layout)
+        self.sims = AntGoalSims(self.layout, num_envs, goal_radius=goal_radius, success_radius=success_radius,
+                                resample_goal_on_success=resample_goal_on_success,
+                                max_episode_steps=max_episode_steps, reward_config=reward_config,
+                                integrator=integrator, nthread=nthread)
+        self.num_envs = num_envs
+        self.model, self.frame_skip = self.sims.model, FRAME_SKIP
+        self.single_observation_space = _observation_space()
+        self.single_action_space = _action_space()
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def goals(self) -> np.ndarray:
+        return self.sims.goals.copy()
+
+    def set_goal(self, goals, env_idx=None) -> None:
+        self.sims.set_goal(goals, env_idx)
+
+    def get_state(self, env_idx=None) -> np.ndarray:
+        return self.sims.get_state(env_idx)
+
+    def set_state(self, states, env_idx=None, elapsed_steps: int = 0) -> None:
+        """Restore full simulator states (n, state_size); the episode clock restarts at `elapsed_steps`."""
+        self.sims.set_state(states, env_idx, elapsed_steps)
+        self._autoreset[self.sims._idx(env_idx)] = False
+
+    def reset(self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+            self.sims.seed(seeds)
+        goals = None if not options or options.get("goal") is None else np.broadcast_to(
+            np.asarray(options["goal"], float), (self.num_envs, 2))
+        self.sims.reset(goals=goals)
+        self._autoreset[:] = False
+        return self.sims.observe(), {"goal": self.goals}
+
+    def step(self, actions):
+        n = self.num_envs
+        actions = check_action(actions, (n, ACT_DIM))
+        obs = np.empty((n, OBS_DIM))
+        reward = np.zeros(n)
+        terminated = np.zeros(n, dtype=bool)
+        truncated = np.zeros(n, dtype=bool)
+        resetting = np.flatnonzero(self._autoreset)
+        stepping = np.flatnonzero(~self._autoreset)
+        info: dict[str, np.ndarray] = {}
+        if len(stepping):
+            o, r, te, tr, inf = self.sims.step(actions[stepping], stepping)
+            obs[stepping], reward[stepping], terminated[stepping], truncated[stepping] = o, r, te, tr
+            for k, v in inf.items():
+                info[k] = np.zeros((n,) + v.shape[1:], dtype=v.dtype)
+                info[k][stepping] = v
+        if len(resetting):
+            self.sims.reset(resetting)
+            obs[resetting] = self.sims.observe(resetting)
+            if "descriptor" in info:
+                info["descriptor"][resetting] = self.layout.clip_to_bounds(self.sims.xy(resetting))
+                info["xy"][resetting] = self.sims.xy(resetting)
+                info["goal"][resetting] = self.sims.goals[resetting]
+        info["autoreset"] = self._autoreset.copy()
+        self._autoreset = terminated | truncated
+        return obs, reward, terminated, truncated, info
+
+    def close_extras(self, **kwargs):
+        self.sims.close()
