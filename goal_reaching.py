@@ -1,0 +1,103 @@
+"""Goal-reaching evaluation of a policy: success rate, steps and speed per goal distance.
+
+From random start states (reset noise), goals are placed at fixed distances in random directions
+around the start; the policy (mean action) runs until the torso is within the success radius or
+`max_steps` pass. Speed is the distance gained toward the goal per second until success (m/s).
+
+    python goal_reaching.py --ckpt results/policy.safetensors --env ant_open --num-goals 500
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+from envs import AntGoalSims, load_layout, run_cli
+from envs.errors import UserError
+from policy import Agent, atomic_write, load_policy
+
+
+def evaluate_goal_reaching(agent: Agent, layout, distances, goals_per_distance: int, *, max_steps: int = 200,
+                           success_radius: float = 0.5, seed: int = 0, batch: int = 256,
+                           nthread: int = 2) -> dict:
+    """Per distance (m): success rate, mean steps to success, mean speed toward the goal (m/s), fall rate.
+
+    `distances` may hold numbers or a (low, high) pair meaning distances uniform in that range.
+    """
+    layout = load_layout(layout)
+    rng = np.random.default_rng(seed)
+    results = {}
+    for spec in distances:
+        n = goals_per_distance
+        d0 = rng.uniform(*spec, n) if isinstance(spec, (tuple, list)) else np.full(n, float(spec))
+        angle = rng.uniform(0, 2 * np.pi, n)
+        steps = np.full(n, -1)
+        fell = np.zeros(n, dtype=bool)
+        for lo in range(0, n, batch):
+            hi = min(n, lo + batch)
+            sims = AntGoalSims(layout, hi - lo, success_radius=success_radius, max_episode_steps=max_steps + 1,
+                               nthread=nthread)
+            sims.seed(rng.integers(0, 2**31, hi - lo))
+            sims.reset()
+            origin = sims.xy()
+            sims.set_goal(origin + d0[lo:hi, None] * np.stack([np.cos(angle[lo:hi]), np.sin(angle[lo:hi])], 1))
+            active = np.arange(hi - lo)
+            obs = sims.observe()
+            for t in range(1, max_steps + 1):
+                o, _, term, _, info = sims.step(agent.act(obs[active]), active)
+                obs[active] = o
+                steps[lo + active[info["success"]]] = t
+                fell[lo + active[term & ~info["success"]]] = True
+                active = active[~(info["success"] | term)]
+                if not len(active):
+                    break
+            sims.close()
+        ok = steps > 0
+        speed = (d0[ok] - success_radius) / (steps[ok] * 0.05)
+        key = f"{spec[0]:g}-{spec[1]:g}" if isinstance(spec, (tuple, list)) else f"{float(spec):g}"
+        results[key] = {
+            "goals": int(n), "success_rate": float(ok.mean()), "fall_rate": float(fell.mean()),
+            "mean_steps": float(steps[ok].mean()) if ok.any() else None,
+            "mean_speed_mps": float(speed.mean()) if ok.any() else None,
+        }
+    return results
+
+
+@dataclass
+class Args:
+    ckpt: str = "results/policy.safetensors"
+    """policy checkpoint (.safetensors written by ppo_goal.py)"""
+    env: str = "ant_open"
+    """layout name or path; goals are placed around the start"""
+    num_goals: int = 500
+    """goals per distance"""
+    distances: tuple[float, ...] = (0.75, 1.5, 2.5)
+    """fixed goal distances (m); the uniform range [0.5, goal_radius] is always added"""
+    max_steps: int = 200
+    """steps (0.05 s each) allowed per goal"""
+    seed: int = 0
+    out: str | None = None
+    """write the JSON here as well as printing it"""
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    if args.num_goals < 1:
+        raise UserError("--num-goals must be at least 1")
+    agent, meta = load_policy(args.ckpt)
+    r = float(meta.get("goal_radius", 3.0))
+    res = evaluate_goal_reaching(agent, args.env, [*args.distances, r, (0.5, r)], args.num_goals,
+                                 max_steps=args.max_steps, success_radius=float(meta.get("success_radius", 0.5)),
+                                 seed=args.seed)
+    out = {"ckpt": args.ckpt, "env": args.env, "max_steps": args.max_steps, "results": res}
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        atomic_write(Path(args.out), lambda tmp: Path(tmp).write_text(text + "\n"))
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,168 @@
+"""The goal-conditioned policy: network, observation normaliser and weights-only checkpoints.
+
+Imported by ppo_goal.py (training), goal_reaching.py, dijkstra_planner.py and eval_corrected.py, so
+that every tool computes exactly the actions the trained policy computes.
+
+A checkpoint is one safetensors file: the tensors of `Agent.state_dict()` (the observation
+normaliser's mean/var/count included) and a JSON string under metadata key "gcrl" with what is
+needed to rebuild the policy (obs/action sizes, hidden sizes, goal and success radius, env, steps
+trained, the training arguments). Loading executes no code.
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from envs import ACT_DIM, OBS_DIM, UserError
+
+CHECKPOINT_FORMAT = 1
+OBS_CLIP = 10.0
+
+
+class CheckpointError(UserError):
+    pass
+
+
+def layer_init(layer: nn.Linear, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
+    torch.nn.init.orthogonal_(layer.weight, std)
+    torch.nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+def mlp(sizes: list[int], out_std: float) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-2], sizes[1:-1]):
+        layers += [layer_init(nn.Linear(a, b)), nn.Tanh()]
+    layers.append(layer_init(nn.Linear(sizes[-2], sizes[-1]), std=out_std))
+    return nn.Sequential(*layers)
+
+
+class Agent(nn.Module):
+    """Separate actor and critic MLPs (Tanh, orthogonal init), state-independent log-std.
+
+    Observations (B, obs_dim) are normalised inside the module with running statistics
+    (`obs_mean`, `obs_var`, clipped to +-10) that are buffers, so they are saved with the weights.
+    """
+
+    def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (64, 64)):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        self.critic = mlp([obs_dim, *hidden, 1], out_std=1.0)
+        self.actor_mean = mlp([obs_dim, *hidden, act_dim], out_std=0.01)
+        self.actor_logstd = nn.Parameter(torch.zeros(1, act_dim))
+        self.register_buffer("obs_mean", torch.zeros(obs_dim, dtype=torch.float64))
+        self.register_buffer("obs_var", torch.ones(obs_dim, dtype=torch.float64))
+        self.register_buffer("obs_count", torch.tensor(1e-4, dtype=torch.float64))
+
+    @torch.no_grad()
+    def update_obs_stats(self, obs: torch.Tensor) -> None:
+        """Parallel-variance update of the running mean/var with a batch (B, obs_dim)."""
+        obs = obs.to(torch.float64)
+        b_mean, b_var, b_count = obs.mean(0), obs.var(0, unbiased=False), obs.shape[0]
+        delta, tot = b_mean - self.obs_mean, self.obs_count + b_count
+        m2 = self.obs_var * self.obs_count + b_var * b_count + delta ** 2 * self.obs_count * b_count / tot
+        self.obs_mean += delta * b_count / tot
+        self.obs_var.copy_(m2 / tot)
+        self.obs_count.copy_(tot)
+
+    def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        x = (obs.to(torch.float64) - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
+        return x.clamp(-OBS_CLIP, OBS_CLIP).to(torch.float32)
+
+    def get_value(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.critic(self.normalize(obs))
+
+    def get_action_and_value(self, obs: torch.Tensor, action: torch.Tensor | None = None):
+        x = self.normalize(obs)
+        mean = self.actor_mean(x)
+        std = torch.exp(self.actor_logstd.expand_as(mean))
+        dist = torch.distributions.Normal(mean, std)
+        if action is None:
+            action = dist.sample()
+        return action, dist.log_prob(action).sum(1), dist.entropy().sum(1), self.critic(x)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Actions (B, act_dim) in [-1, 1] for observations (B, obs_dim); the mean action by default."""
+        x = self.normalize(torch.as_tensor(obs))
+        mean = self.actor_mean(x)
+        if not deterministic:
+            mean = mean + torch.exp(self.actor_logstd) * torch.randn_like(mean)
+        return mean.clamp(-1.0, 1.0).numpy().astype(np.float64)
+
+
+def atomic_write(path: Path, write) -> None:
+    """Write through `write(tmp_path)` to a temp file beside `path`, then rename over it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_policy(path: str | Path, agent: Agent, meta: dict) -> None:
+    """Write weights + normaliser (safetensors) with `meta` (JSON-serialisable) atomically."""
+    meta = {"format": CHECKPOINT_FORMAT, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
+            "hidden": list(agent.hidden), **meta}
+    tensors = {k: v.detach().contiguous().clone() for k, v in agent.state_dict().items()}
+    atomic_write(Path(path), lambda tmp: save_file(tensors, tmp, metadata={"gcrl": json.dumps(meta)}))
+
+
+def read_policy_meta(path: str | Path) -> dict:
+    """The metadata of a policy checkpoint, without loading the weights."""
+    return _load(path)[1]
+
+
+def _load(path: str | Path) -> tuple[dict, dict]:
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint '{path}' does not exist (train one with `python ppo_goal.py`, "
+                              "or use the shipped results/policy.safetensors)")
+    with open(path, "rb") as f:
+        head = f.read(2)
+    if head[:1] == b"\x80" or head == b"PK":
+        raise CheckpointError(f"checkpoint '{path}' is a pickle/torch.save file; it is refused because "
+                              "unpickling can run code. Policies are .safetensors files written by ppo_goal.py")
+    try:
+        tensors = load_file(str(path))
+        with safe_open(str(path), framework="pt") as f:
+            raw = (f.metadata() or {}).get("gcrl")
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"checkpoint '{path}' is corrupt or not a safetensors file ({e})") from None
+    if raw is None:
+        raise CheckpointError(f"checkpoint '{path}' has no 'gcrl' metadata: it was not written by ppo_goal.py")
+    try:
+        meta = json.loads(raw)
+    except json.JSONDecodeError:
+        raise CheckpointError(f"checkpoint '{path}' has corrupt metadata") from None
+    return tensors, meta
+
+
+def load_policy(path: str | Path, obs_dim: int = OBS_DIM) -> tuple[Agent, dict]:
+    """Rebuild the Agent of a checkpoint. Refuses missing, corrupt, pickled or mismatched files."""
+    tensors, meta = _load(path)
+    if meta.get("obs_dim") != obs_dim or meta.get("act_dim") != ACT_DIM:
+        raise CheckpointError(f"checkpoint '{path}' is for observations of size {meta.get('obs_dim')} and "
+                              f"actions of size {meta.get('act_dim')}; this env has {obs_dim} and {ACT_DIM}")
+    agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]))
+    try:
+        agent.load_state_dict(tensors)
+    except RuntimeError as e:
+        first = str(e).splitlines()[0] if str(e) else "tensor mismatch"
+        raise CheckpointError(f"checkpoint '{path}' does not match its own metadata: {first}") from None
+    agent.eval()
+    return agent, meta

@@ -1,0 +1,337 @@
+"""Goal-conditioned PPO for the ant, in the manner of CleanRL's ppo_continuous_action.
+
+    python ppo_goal.py --env ant_open                     # train the shipped policy's recipe
+    python ppo_goal.py --env ant_maze --total-timesteps 2000000
+    python ppo_goal.py --run-name my_run --resume         # continue runs/my_run after a stop
+
+Goals are drawn uniformly in a disc of `goal_radius` around the ant, a new one each time one is
+reached; the reward is the paper's Eq. 1 plus a progress and a success term (envs/reward.py).
+Writes runs/<run-name>/: policy.safetensors (weights only), trainer_state.pt (optimiser, RNG,
+reward normaliser; for --resume), metrics.mcap (episodes, losses, goal-reaching evaluations).
+"""
+from __future__ import annotations
+
+import json
+import random
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import tyro
+from tqdm import tqdm
+
+from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
+from goal_reaching import evaluate_goal_reaching
+from mcap_log import McapLogger
+from policy import Agent, atomic_write, load_policy, save_policy
+
+
+@dataclass
+class Args:
+    env: str = "ant_open"
+    """layout to train on: ant_open, ant_trap, ant_maze or a layout .json path"""
+    run_name: str | None = None
+    """folder under runs_dir; default <env>__<seed>__<time>"""
+    runs_dir: str = "runs"
+    seed: int = 1
+    torch_deterministic: bool = True
+    resume: bool = False
+    """continue runs/<run-name> from its last checkpoint (step count, optimiser, RNG)"""
+
+    # Algorithm (CleanRL's names and defaults, except where a comment says why)
+    total_timesteps: int = 40_000_000
+    learning_rate: float = 3e-4
+    anneal_lr: bool = True
+    num_envs: int = 128
+    """parallel sims; 128 keeps both cores busy in C while the policy runs between steps"""
+    num_steps: int = 64
+    """rollout length per env: batch 8192 per update"""
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    num_minibatches: int = 8
+    """8 minibatches of 1024: large batches use the 2 cores' BLAS better than CleanRL's 32 x 64"""
+    update_epochs: int = 4
+    """4 epochs (CleanRL: 10): update time stays below collection time on 2 cores"""
+    norm_adv: bool = True
+    clip_coef: float = 0.2
+    clip_vloss: bool = True
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: float | None = None
+    hidden: tuple[int, ...] = (64, 64)
+
+    # Task
+    goal_radius: float = 3.0
+    """training goals uniform in a disc of this radius (m) around the ant"""
+    success_radius: float = 0.5
+    """a goal is reached within this distance (m)"""
+    episode_length: int = 1000
+    """training episode length (steps of 0.05 s); goals are chained within an episode"""
+    resample_goal_on_success: bool = True
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    nthread: int = 2
+
+    # Bookkeeping
+    checkpoint_every: int = 10
+    """iterations between checkpoints"""
+    eval_every: int = 2_000_000
+    """env steps between goal-reaching evaluations (mean action)"""
+    eval_goals: int = 64
+    """goals per distance in those evaluations"""
+
+
+def compute_gae(rewards, values, next_value, terminated, dones, gamma, lam):
+    """GAE over (T, N) arrays; values[t] = V(obs[t]), next_value = V(obs after the last step).
+
+    Bootstrapping is cut by `terminated` only (a truncated episode bootstraps from the value of its
+    final observation, which NEXT_STEP autoreset hands us as the next observation); the advantage
+    chain is cut by `dones` (terminated or truncated).
+    """
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(T)):
+        nv = next_value if t == T - 1 else values[t + 1]
+        delta = rewards[t] + gamma * nv * (1.0 - terminated[t]) - values[t]
+        last = delta + gamma * lam * (1.0 - dones[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+class RewardNormalizer:
+    """CleanRL/Gymnasium NormalizeReward: scale by the std of the discounted return, clip to +-10."""
+
+    def __init__(self, num_envs: int, gamma: float):
+        self.gamma, self.ret = gamma, np.zeros(num_envs)
+        self.mean, self.var, self.count = 0.0, 1.0, 1e-4
+
+    def __call__(self, reward: np.ndarray, terminated: np.ndarray) -> np.ndarray:
+        self.ret = self.ret * self.gamma * (1.0 - terminated) + reward
+        b_mean, b_var, b_count = self.ret.mean(), self.ret.var(), len(self.ret)
+        delta, tot = b_mean - self.mean, self.count + b_count
+        self.var = (self.var * self.count + b_var * b_count + delta ** 2 * self.count * b_count / tot) / tot
+        self.mean, self.count = self.mean + delta * b_count / tot, tot
+        return np.clip(reward / np.sqrt(self.var + 1e-8), -10.0, 10.0)
+
+    def state(self) -> dict:
+        return {"ret": torch.as_tensor(self.ret), "stats": torch.tensor([self.mean, self.var, self.count])}
+
+    def load(self, state: dict) -> None:
+        self.ret = state["ret"].numpy().copy()
+        self.mean, self.var, self.count = (float(x) for x in state["stats"])
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    layout = load_layout(args.env)
+    if args.num_envs * args.num_steps < args.num_minibatches:
+        raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
+    batch_size = args.num_envs * args.num_steps
+    num_iterations = max(1, args.total_timesteps // batch_size)
+    run_name = args.run_name or f"{layout.name}__{args.seed}__{int(time.time())}"
+    run_dir = Path(args.runs_dir) / run_name
+    policy_path, state_path = run_dir / "policy.safetensors", run_dir / "trainer_state.pt"
+    if args.resume and not state_path.exists():
+        raise UserError(f"--resume: no checkpoint in {run_dir} (give the --run-name of an earlier run)")
+    if not args.resume and state_path.exists():
+        raise UserError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --run-name")
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+
+    envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
+                            success_radius=args.success_radius, resample_goal_on_success=args.resample_goal_on_success,
+                            max_episode_steps=args.episode_length, reward_config=args.reward)
+    agent = Agent(hidden=args.hidden)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+    reward_norm = RewardNormalizer(args.num_envs, args.gamma)
+    global_step, start_iteration, next_eval = 0, 1, 0
+
+    if args.resume:
+        agent, _ = load_policy(policy_path)
+        agent.train()
+        optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+        state = torch.load(state_path, weights_only=True)
+        optimizer.load_state_dict(state["optimizer"])
+        reward_norm.load(state["reward_norm"])
+        torch.set_rng_state(state["torch_rng"])
+        global_step, start_iteration = int(state["global_step"]), int(state["iteration"]) + 1
+        next_eval = int(state["next_eval"])
+        np.random.seed(int(state["np_seed"]))
+        print(f"resuming {run_dir} at step {global_step:,} (iteration {start_iteration})")
+
+    def meta() -> dict:
+        return {"env": layout.name, "goal_radius": args.goal_radius, "success_radius": args.success_radius,
+                "global_step": global_step, "reward_config": args.reward.to_dict(),
+                "args": json.loads(json.dumps(asdict(args), default=str))}
+
+    def save_checkpoint(iteration: int, global_step: int) -> None:
+        save_policy(policy_path, agent, {**meta(), "global_step": global_step})
+        state = {"optimizer": optimizer.state_dict(), "reward_norm": reward_norm.state(),
+                 "torch_rng": torch.get_rng_state(), "global_step": global_step, "iteration": iteration,
+                 "next_eval": next_eval, "np_seed": int(np.random.randint(2**31))}
+        atomic_write(state_path, lambda tmp: torch.save(state, tmp))
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "args.json").write_text(json.dumps(asdict(args), indent=2, default=str) + "\n")
+    log = McapLogger(run_dir / "metrics.mcap", resume=args.resume)
+
+    # Rollout storage; `valid` is False for the NEXT_STEP autoreset steps (action ignored, reward 0).
+    obs = torch.zeros((args.num_steps, args.num_envs, envs.single_observation_space.shape[0]), dtype=torch.float64)
+    actions = torch.zeros((args.num_steps, args.num_envs, envs.single_action_space.shape[0]))
+    logprobs = torch.zeros((args.num_steps, args.num_envs))
+    rewards = torch.zeros((args.num_steps, args.num_envs))
+    terminateds = torch.zeros((args.num_steps, args.num_envs))
+    dones = torch.zeros((args.num_steps, args.num_envs))
+    values = torch.zeros((args.num_steps, args.num_envs))
+    valid = torch.zeros((args.num_steps, args.num_envs), dtype=torch.bool)
+
+    next_obs_np, _ = envs.reset(seed=args.seed + 1000 * (start_iteration - 1))
+    next_obs = torch.as_tensor(next_obs_np)
+    next_autoreset = np.zeros(args.num_envs, dtype=bool)
+    ep_return = np.zeros(args.num_envs)
+    ep_len = np.zeros(args.num_envs, dtype=int)
+    ep_goals = np.zeros(args.num_envs, dtype=int)
+    recent = {"return": [], "length": [], "goals": []}
+    last_eval = {}
+    done_iteration, done_step = start_iteration - 1, global_step
+
+    bar = tqdm(total=num_iterations * batch_size, initial=global_step, unit="step", unit_scale=True,
+               dynamic_ncols=True, desc=run_name)
+    try:
+        for iteration in range(start_iteration, num_iterations + 1):
+            t0 = time.time()
+            if args.anneal_lr:
+                optimizer.param_groups[0]["lr"] = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
+
+            for step in range(args.num_steps):
+                global_step += args.num_envs
+                obs[step] = next_obs
+                valid[step] = torch.as_tensor(~next_autoreset)
+                with torch.no_grad():
+                    action, logprob, _, value = agent.get_action_and_value(next_obs)
+                    values[step] = value.flatten()
+                actions[step], logprobs[step] = action, logprob
+                next_obs_np, reward, term, trunc, info = envs.step(action.numpy())
+                rewards[step] = torch.as_tensor(reward_norm(reward, term.astype(float)), dtype=torch.float32)
+                terminateds[step] = torch.as_tensor(term, dtype=torch.float32)
+                dones[step] = torch.as_tensor(term | trunc, dtype=torch.float32)
+                next_obs = torch.as_tensor(next_obs_np)
+                live = ~next_autoreset
+                ep_return[live] += reward[live]
+                ep_len[live] += 1
+                ep_goals[live] += info["success"][live]
+                for i in np.flatnonzero(term | trunc):
+                    recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
+                    recent["goals"].append(ep_goals[i])
+                    log.log("train/episode", {"global_step": global_step, "episodic_return": float(ep_return[i]),
+                                              "episodic_length": int(ep_len[i]), "goals_reached": int(ep_goals[i]),
+                                              "fell": bool(term[i])})
+                    ep_return[i], ep_len[i], ep_goals[i] = 0.0, 0, 0
+                next_autoreset = term | trunc
+            t_collect = time.time() - t0
+
+            with torch.no_grad():
+                next_value = agent.get_value(next_obs).flatten()
+            advantages, returns = compute_gae(rewards, values, next_value, terminateds, dones, args.gamma,
+                                              args.gae_lambda)
+
+            keep = valid.reshape(-1)
+            b_obs = obs.reshape(-1, obs.shape[-1])[keep]
+            b_actions = actions.reshape(-1, actions.shape[-1])[keep]
+            b_logprobs, b_advantages = logprobs.reshape(-1)[keep], advantages.reshape(-1)[keep]
+            b_returns, b_values = returns.reshape(-1)[keep], values.reshape(-1)[keep]
+            n = b_obs.shape[0]
+            minibatch_size = max(1, n // args.num_minibatches)
+
+            clipfracs = []
+            for epoch in range(args.update_epochs):
+                perm = torch.randperm(n)
+                for start in range(0, n - minibatch_size + 1, minibatch_size):
+                    mb = perm[start:start + minibatch_size]
+                    _, newlogprob, entropy, newvalue = agent.get_action_and_value(b_obs[mb], b_actions[mb])
+                    logratio = newlogprob - b_logprobs[mb]
+                    ratio = logratio.exp()
+                    with torch.no_grad():
+                        old_approx_kl = (-logratio).mean()
+                        approx_kl = ((ratio - 1) - logratio).mean()
+                        clipfracs.append(((ratio - 1.0).abs() > args.clip_coef).float().mean().item())
+                    mb_adv = b_advantages[mb]
+                    if args.norm_adv:
+                        mb_adv = (mb_adv - mb_adv.mean()) / (mb_adv.std() + 1e-8)
+                    pg_loss = torch.max(-mb_adv * ratio,
+                                        -mb_adv * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)).mean()
+                    newvalue = newvalue.view(-1)
+                    if args.clip_vloss:
+                        v_unclipped = (newvalue - b_returns[mb]) ** 2
+                        v_clipped = b_values[mb] + torch.clamp(newvalue - b_values[mb], -args.clip_coef, args.clip_coef)
+                        v_loss = 0.5 * torch.max(v_unclipped, (v_clipped - b_returns[mb]) ** 2).mean()
+                    else:
+                        v_loss = 0.5 * ((newvalue - b_returns[mb]) ** 2).mean()
+                    entropy_loss = entropy.mean()
+                    loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
+                    if not torch.isfinite(loss):
+                        raise UserError(f"NaN/inf in the PPO loss at step {global_step:,} (iteration {iteration}); "
+                                        f"stopped without saving, the last good checkpoint in {run_dir} is kept. "
+                                        "Try a lower --learning-rate or smaller reward coefficients")
+                    optimizer.zero_grad()
+                    loss.backward()
+                    nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                if args.target_kl is not None and approx_kl > args.target_kl:
+                    break
+
+            # The normaliser moves once per iteration, after the update, so that the log-probs of a
+            # rollout are recomputed under the statistics they were sampled with.
+            agent.update_obs_stats(obs.reshape(-1, obs.shape[-1]))
+
+            y_pred, y_true = b_values.numpy(), b_returns.numpy()
+            var_y = np.var(y_true)
+            sps = batch_size / (time.time() - t0)
+            log.log("train/update", {
+                "global_step": global_step, "learning_rate": optimizer.param_groups[0]["lr"],
+                "value_loss": v_loss.item(), "policy_loss": pg_loss.item(), "entropy": entropy_loss.item(),
+                "old_approx_kl": old_approx_kl.item(), "approx_kl": approx_kl.item(),
+                "clipfrac": float(np.mean(clipfracs)), "explained_variance": float(1 - np.var(y_true - y_pred) / var_y)
+                if var_y > 0 else 0.0, "steps_per_second": sps, "collect_fraction": t_collect / (time.time() - t0)})
+
+            if global_step >= next_eval or iteration == num_iterations:
+                next_eval = global_step + args.eval_every
+                res = evaluate_goal_reaching(agent, "ant_open", (0.75, 1.5, 2.5, args.goal_radius), args.eval_goals,
+                                             success_radius=args.success_radius, seed=iteration, nthread=args.nthread)
+                last_eval = res
+                flat = {"global_step": global_step}
+                for d, r in res.items():
+                    for k, v in r.items():
+                        flat[f"d{d}/{k}"] = -1.0 if v is None else float(v)
+                log.log("eval/goal_reaching", flat)
+                tqdm.write(f"step {global_step:>11,}  goal reaching " + "  ".join(
+                    f"{d}m: {r['success_rate']:.0%} {r['mean_speed_mps'] or 0:.2f}m/s" for d, r in res.items()))
+
+            done_iteration, done_step = iteration, global_step
+            if iteration % args.checkpoint_every == 0 or iteration == num_iterations:
+                save_checkpoint(iteration, global_step)
+            bar.update(batch_size)
+            if recent["return"]:
+                bar.set_postfix(sps=f"{sps:,.0f}", ret=f"{np.mean(recent['return']):.0f}",
+                                goals=f"{np.mean(recent['goals']):.1f}",
+                                succ=f"{last_eval.get(f'{args.goal_radius:g}', {}).get('success_rate', 0):.0%}")
+                recent = {k: v[-50:] for k, v in recent.items()}
+    except KeyboardInterrupt:
+        tqdm.write(f"interrupted: saving {run_dir} at step {global_step:,}; continue with --resume")
+        save_checkpoint(done_iteration, done_step)
+    finally:
+        bar.close()
+        log.close()
+        envs.close()
+    print(f"policy: {policy_path}")
+
+
+if __name__ == "__main__":
+    run_cli(main)
