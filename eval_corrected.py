@@ -1,0 +1,257 @@
+"""Corrected QD metrics: re-evaluate every way of reaching a cell over N environments.
+
+    python eval_corrected.py --plan results/plan_ant_trap.json              # 50 evals per cell
+    python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
+
+For each reached cell and each of N environments (seeds, reset noise) the policy starts from reset,
+follows the planned waypoints (the next one once within the success radius), then holds the final
+cell as the goal until the episode ends. Objective = sum of the QDax task reward over the episode;
+descriptor = final torso xy clipped to the bounds. Per cell the N results are aggregated (mean by
+default, as the paper's authors do; median as QDax does) and inserted into a fresh pyribs
+GridArchive, so that routes landing in the same cell compete (README, "Corrected metrics").
+
+The unit evaluated is a `Route` (a target cell and its waypoints): an archive of independent
+policies can be scored by the same `evaluate_routes` later.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import tyro
+from tqdm import tqdm
+
+from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs.layout import layout_from_dict
+from policy import atomic_write, load_policy
+
+METHOD = "GCRL + Dijkstra"
+PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage %, best, DEM)
+    "ant_trap": {"GCRL + Dijkstra": (4.48, 42.93, 1090, 0.39), "DCG-ME (Archive)": (3.43, 39.14, 1007, 3.54),
+                 "DCG-ME (Policy)": (1.43, 20.41, 871, 16.57), "PGA-ME": (1.57, 22.11, 1007, 14.72),
+                 "QDPG": (1.61, 24.41, 1007, 14.45)},
+    "ant_maze": {"GCRL + Dijkstra": (29.11, 54.33, 12034, 0.52), "DCG-ME (Archive)": (33.91, 45.77, 12089, 5.98),
+                 "DCG-ME (Policy)": (6.39, 10.38, 10876, 13.09), "PGA-ME": (24.78, 33.28, 12089, 7.52),
+                 "QDPG": (28.97, 41.91, 12089, 6.37)},
+}
+
+
+@dataclass
+class Route:
+    """A way to reach `cell`: waypoints (k, 2) in metres, the last one the cell's centre."""
+    cell: tuple[int, int]
+    waypoints: np.ndarray
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_trap.json"
+    """plan JSON written by dijkstra_planner.py"""
+    ckpt: str | None = None
+    """policy checkpoint; default: the one recorded in the plan"""
+    env: str | None = None
+    """layout; default: the plan's. Must match the plan's layout"""
+    num_evals: int = 50
+    """environments (seeds) per cell"""
+    aggregate: Literal["mean", "median"] = "mean"
+    out: str = "results/corrected_metrics.json"
+    """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
+    figures: str = "results"
+    """folder for the heatmaps"""
+    batch: int = 256
+    nthread: int = 2
+    seed: int = 0
+
+
+def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
+                    seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
+    """Run every route in `num_evals` envs. Returns objective (R, N), final_xy (R, N, 2), fell (R, N)."""
+    R, N, T = len(routes), num_evals, layout.episode_length
+    episodes = [(r, k) for r in range(R) for k in range(N)]
+    objective = np.zeros((R, N))
+    final_xy = np.zeros((R, N, 2))
+    fell = np.zeros((R, N), dtype=bool)
+    sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
+                       max_episode_steps=T, nthread=nthread)
+    bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
+               dynamic_ncols=True)
+    try:
+        for lo in range(0, len(episodes), sims.num):
+            chunk = episodes[lo:lo + sims.num]
+            idx = np.arange(len(chunk))
+            sims.seed([seed * 1_000_003 + k for _, k in chunk], idx)   # env k has the same noise on every route
+            wps = [routes[r].waypoints for r, _ in chunk]
+            wp_i = np.zeros(len(chunk), dtype=int)
+            sims.reset(idx, goals=np.array([w[0] for w in wps]))
+            ret = np.zeros(len(chunk))
+            alive = np.ones(len(chunk), dtype=bool)
+            for _ in range(T):
+                a = np.flatnonzero(alive)
+                if not len(a):
+                    break
+                _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
+                ret[a] += info["task_reward"]
+                alive[a[term]] = False
+                # Advance to the next waypoint once the current one is reached; hold the last.
+                for r in np.flatnonzero(info["success"]):
+                    e = a[r]
+                    if wp_i[e] < len(wps[e]) - 1:
+                        wp_i[e] += 1
+                        sims.set_goal(wps[e][wp_i[e]], [e])
+            xy = sims.xy(idx)
+            for e, (r, k) in enumerate(chunk):
+                objective[r, k], final_xy[r, k], fell[r, k] = ret[e], layout.clip_to_bounds(xy[e]), not alive[e]
+            bar.update(len(chunk))
+    finally:
+        bar.close()
+        sims.close()
+    return {"objective": objective, "final_xy": final_xy, "fell": fell}
+
+
+def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
+    """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny)."""
+    from ribs.archives import GridArchive
+    agg = np.mean if aggregate == "mean" else np.median
+    offset = layout.reward_offset * layout.episode_length
+    archive = GridArchive(solution_dim=1, dims=list(layout.resolution),
+                          ranges=list(zip(layout.low, layout.high)), qd_score_offset=-offset)
+    obj = agg(res["objective"], axis=1)
+    meas = agg(res["final_xy"], axis=1)
+    if len(routes):
+        archive.add(solution=np.arange(len(routes))[:, None], objective=obj, measures=meas)
+    centers = np.array([layout.cell_center(r.cell) for r in routes]).reshape(-1, 2)
+    err = np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2).mean(axis=1) if len(routes) else np.zeros(0)
+    dem_grid = np.full(layout.resolution, np.nan)
+    for r, e in zip(routes, err):
+        dem_grid[r.cell] = e
+    stats = archive.stats
+    metrics = {
+        "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
+        "coverage": float(stats.coverage),
+        "best": float(stats.obj_max + offset) if stats.num_elites else None,
+        "dem": float(err.mean()) if len(err) else None,
+        "filled_cells": int(stats.num_elites),
+        "evaluated_cells": len(routes),
+        "fall_rate": float(res["fell"].mean()) if len(routes) else 0.0,
+    }
+    return metrics, archive, dem_grid
+
+
+def routes_from_plan(plan: dict) -> list[Route]:
+    return [Route(tuple(c["index"]), np.asarray(c["path"], dtype=float)) for c in plan["cells"] if c["reached"]]
+
+
+def load_plan(path: str) -> dict:
+    p = Path(path)
+    if not p.exists():
+        raise UserError(f"plan '{path}' does not exist (make one with `python dijkstra_planner.py`)")
+    try:
+        plan = json.loads(p.read_text())
+        for key in ("env", "layout", "ckpt", "cells"):
+            plan[key]
+        for c in plan["cells"]:
+            c["index"], c["reached"], c["path"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise UserError(f"plan '{path}' is corrupt or not a dijkstra_planner.py plan ({type(e).__name__}: {e})") from None
+    return plan
+
+
+def write_table(metrics_json: dict, path: Path) -> None:
+    """The paper's table layout: this project's rows beside the paper's (Brax) rows."""
+    cols = ("ant_trap", "ant_maze")
+    head = ("| method | Trap QD (1e5) | Trap Cov | Trap Best | Trap DEM | Maze QD (1e5) | Maze Cov | Maze Best "
+            "| Maze DEM |\n|---|---|---|---|---|---|---|---|---|\n")
+
+    def ours(m):
+        if m is None:
+            return ["-"] * 4
+        return [f"{m['qd_score'] / 1e5:.2f}", f"{100 * m['coverage']:.2f}%",
+                "-" if m["best"] is None else f"{m['best']:.0f}", "-" if m["dem"] is None else f"{m['dem']:.2f}"]
+
+    lines = []
+    methods = sorted({m for env in cols for m in metrics_json.get(env, {})})
+    for method in methods:
+        cells = sum((ours(metrics_json.get(env, {}).get(method)) for env in cols), [])
+        lines.append(f"| {method} (ours, MuJoCo) | " + " | ".join(cells) + " |")
+    for method in PAPER_TABLE["ant_trap"]:
+        cells = []
+        for env in cols:
+            qd, cov, best, dem = PAPER_TABLE[env][method]
+            cells += [f"{qd:.2f}", f"{cov:.2f}%", f"{best}", f"{dem:.2f}"]
+        lines.append(f"| {method} (paper, Brax) | " + " | ".join(cells) + " |")
+    notes = []
+    for env in cols:
+        for method, m in metrics_json.get(env, {}).items():
+            notes.append(f"- {env}, {method}: {m['num_evals']} evaluations per cell ({m['aggregate']}), "
+                         f"{m['evaluated_cells']} cells evaluated, episode length {m['episode_length']}, "
+                         f"plan `{m['plan']}`, checkpoint `{m['ckpt']}`, {m['wall_time_s']:.0f} s.")
+    text = ("# Corrected QD metrics\n\nQD-score = sum over filled cells of (objective + reward_offset x episode "
+            "length); coverage = filled / all cells; best on the same offset scale; DEM = mean distance (m) "
+            "between the final xy and the target cell's centre. Written by `eval_corrected.py`.\n\n"
+            + head + "\n".join(lines) + "\n\n" + "\n".join(notes) + "\n")
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, tag: str) -> list[Path]:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from ribs.visualize import grid_archive_heatmap
+    from dijkstra_planner import draw_layout
+    paths = []
+    for kind in ("archive", "dem"):
+        fig, ax = plt.subplots(figsize=(6.5, 5.5))
+        if kind == "archive":
+            grid_archive_heatmap(archive, ax=ax, cmap="viridis")
+            ax.set_title(f"{layout.name}: corrected archive (objective)", fontsize=9)
+        else:
+            im = ax.imshow(dem_grid.T, origin="lower", cmap="magma",
+                           extent=(layout.low[0], layout.high[0], layout.low[1], layout.high[1]))
+            fig.colorbar(im, ax=ax, label="descriptor error (m)")
+            ax.set_title(f"{layout.name}: per-cell descriptor error", fontsize=9)
+        draw_layout(ax, layout)
+        ax.set_xlim(layout.low[0], layout.high[0])
+        ax.set_ylim(layout.low[1], layout.high[1])
+        ax.set_aspect("auto")
+        p = folder / f"corrected_{kind}_{tag}.png"
+        atomic_write(p, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    if args.num_evals < 1:
+        raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
+    if args.env is not None and load_layout(args.env) != layout:
+        raise UserError(f"plan '{args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
+    ckpt = args.ckpt or plan["ckpt"]
+    agent, meta = load_policy(ckpt)
+    success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
+    routes = routes_from_plan(plan)
+    t0 = time.time()
+    res = evaluate_routes(agent, layout, routes, args.num_evals, success_radius=success_radius, seed=args.seed,
+                          batch=args.batch, nthread=args.nthread)
+    wall = time.time() - t0
+    metrics, archive, dem_grid = corrected_metrics(layout, routes, res, args.aggregate)
+    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate,
+           "episode_length": layout.episode_length, "plan": args.plan, "ckpt": ckpt, "wall_time_s": wall}
+    out = Path(args.out)
+    table = json.loads(out.read_text()) if out.exists() else {}
+    table.setdefault(layout.name, {})[METHOD] = row
+    atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
+    write_table(table, out.with_suffix(".md"))
+    figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), layout.name)
+    print(json.dumps({layout.name: {METHOD: row}}, indent=2))
+    print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, figs)))
+
+
+if __name__ == "__main__":
+    run_cli(main)
