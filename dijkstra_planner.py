@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import torch
 import tyro
 from tqdm import tqdm
 
@@ -269,6 +270,7 @@ def plot_plan(layout: Layout, cells: list[dict], path: Path, title: str) -> None
 
 def main() -> None:
     args = tyro.cli(Args)
+    torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or args.band < 0:
         raise UserError("--probe-steps and --batch must be positive and --band non-negative")

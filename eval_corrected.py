@@ -4,8 +4,8 @@
     python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
 
 For each reached cell and each of N environments (seeds, reset noise) the policy starts from reset,
-follows the planned waypoints (the next one once within the success radius), then holds the final
-cell as the goal until the episode ends. Objective = sum of the QDax task reward over the episode;
+follows the planned waypoints (steering toward a look-ahead point on the path, see
+`evaluate_routes`), then holds the final cell as the goal until the episode ends. Objective = sum of the QDax task reward over the episode;
 descriptor = final torso xy clipped to the bounds. Per cell the N results are aggregated (mean by
 default, as the paper's authors do; median as QDax does) and inserted into a fresh pyribs
 GridArchive, so that routes landing in the same cell compete (README, "Corrected metrics").
@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+import torch
 import tyro
 from tqdm import tqdm
 
@@ -62,14 +63,23 @@ class Args:
     """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
     figures: str = "results"
     """folder for the heatmaps"""
+    lookahead: float = 1.0
+    """steer toward the first waypoint farther than this (m); the success radius = plain rule"""
     batch: int = 256
     nthread: int = 2
     seed: int = 0
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
-    """Run every route in `num_evals` envs. Returns objective (R, N), final_xy (R, N, 2), fell (R, N)."""
+                    lookahead: float = 1.0, seed: int = 0, batch: int = 256, nthread: int = 2,
+                    progress: bool = True) -> dict:
+    """Run every route in `num_evals` envs. Returns objective (R, N), final_xy (R, N, 2), fell (R, N).
+
+    Waypoint rule: the goal is the first waypoint farther than `lookahead` metres from the torso
+    (the last one once all are closer), so the ant steers toward a point ahead on the path instead
+    of stopping at each cell centre. `lookahead = success_radius` gives the plain rule (advance
+    once within the success radius).
+    """
     R, N, T = len(routes), num_evals, layout.episode_length
     episodes = [(r, k) for r in range(R) for k in range(N)]
     objective = np.zeros((R, N))
@@ -77,35 +87,41 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     fell = np.zeros((R, N), dtype=bool)
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
+    reach = max(lookahead, success_radius)
     bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
                dynamic_ncols=True)
     try:
         for lo in range(0, len(episodes), sims.num):
             chunk = episodes[lo:lo + sims.num]
-            idx = np.arange(len(chunk))
+            E = len(chunk)
+            idx = np.arange(E)
             sims.seed([seed * 1_000_003 + k for _, k in chunk], idx)   # env k has the same noise on every route
-            wps = [routes[r].waypoints for r, _ in chunk]
-            wp_i = np.zeros(len(chunk), dtype=int)
-            sims.reset(idx, goals=np.array([w[0] for w in wps]))
-            ret = np.zeros(len(chunk))
-            alive = np.ones(len(chunk), dtype=bool)
+            kmax = max(len(routes[r].waypoints) for r, _ in chunk)
+            wps = np.stack([np.concatenate([routes[r].waypoints, np.repeat(routes[r].waypoints[-1:],
+                                            kmax - len(routes[r].waypoints), 0)]) for r, _ in chunk])
+            last = np.array([len(routes[r].waypoints) - 1 for r, _ in chunk])
+            wp_i = np.zeros(E, dtype=int)
+            sims.reset(idx, goals=wps[:, 0])
+            ret = np.zeros(E)
+            alive = np.ones(E, dtype=bool)
             for _ in range(T):
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
+                xy = sims.xy(a)
+                for _ in range(kmax):
+                    adv = (wp_i[a] < last[a]) & (np.linalg.norm(wps[a, wp_i[a]] - xy, axis=1) < reach)
+                    if not adv.any():
+                        break
+                    wp_i[a[adv]] += 1
+                sims.set_goal(wps[a, wp_i[a]], a)
                 _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
                 ret[a] += info["task_reward"]
                 alive[a[term]] = False
-                # Advance to the next waypoint once the current one is reached; hold the last.
-                for r in np.flatnonzero(info["success"]):
-                    e = a[r]
-                    if wp_i[e] < len(wps[e]) - 1:
-                        wp_i[e] += 1
-                        sims.set_goal(wps[e][wp_i[e]], [e])
             xy = sims.xy(idx)
             for e, (r, k) in enumerate(chunk):
                 objective[r, k], final_xy[r, k], fell[r, k] = ret[e], layout.clip_to_bounds(xy[e]), not alive[e]
-            bar.update(len(chunk))
+            bar.update(E)
     finally:
         bar.close()
         sims.close()
@@ -226,6 +242,7 @@ def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, t
 
 def main() -> None:
     args = tyro.cli(Args)
+    torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_evals < 1:
         raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
     plan = load_plan(args.plan)
@@ -237,11 +254,12 @@ def main() -> None:
     success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
     routes = routes_from_plan(plan)
     t0 = time.time()
-    res = evaluate_routes(agent, layout, routes, args.num_evals, success_radius=success_radius, seed=args.seed,
+    res = evaluate_routes(agent, layout, routes, args.num_evals, success_radius=success_radius,
+                          lookahead=args.lookahead, seed=args.seed,
                           batch=args.batch, nthread=args.nthread)
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, routes, res, args.aggregate)
-    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate,
+    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate, "lookahead": args.lookahead,
            "episode_length": layout.episode_length, "plan": args.plan, "ckpt": ckpt, "wall_time_s": wall}
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 import tyro
 
 from envs import AntGoalSims, load_layout, run_cli
@@ -85,6 +86,7 @@ class Args:
 
 def main() -> None:
     args = tyro.cli(Args)
+    torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_goals < 1:
         raise UserError("--num-goals must be at least 1")
     agent, meta = load_policy(args.ckpt)

@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader
 from mcap.writer import Writer
 
 
@@ -22,10 +22,12 @@ def read_messages(path: str | Path) -> list[tuple[str, int, dict]]:
     """(topic, log_time_ns, message) of every readable message; a file cut short yields its prefix."""
     out = []
     try:
+        # A linear read: make_reader's seeking reader looks for the footer first and raises on a
+        # file whose writer was killed (no footer, no summary), which would lose every message.
         with open(path, "rb") as f:
-            for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            for _, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 out.append((channel.topic, message.log_time, json.loads(message.data)))
-    except Exception:   # a file whose writer was killed has no summary: keep what was read
+    except Exception:   # a file cut short ends in a partial record: keep what was read before it
         pass
     return out
 
@@ -43,7 +45,10 @@ class McapLogger:
         self._since_flush, self.flush_every = 0, flush_every
         for topic, t, msg in old:
             self._write(topic, msg, t)
-        self._file.flush()
+        # Writer.flush() closes the chunk in progress; a plain file flush would leave the copied
+        # messages in the writer's in-memory chunk (1 MiB), and a kill after the rename below
+        # would then lose the whole earlier log.
+        self._writer.flush()
         os.replace(self._tmp, self.path)   # the file is readable (without summary) from here on
 
     def _channel(self, topic: str, sample: dict) -> int:
@@ -63,7 +68,7 @@ class McapLogger:
         self._write(topic, data, time.time_ns())
         self._since_flush += 1
         if self._since_flush >= self.flush_every:
-            self._file.flush()
+            self._writer.flush()   # ends the chunk, so a killed run keeps all but the last few messages
             self._since_flush = 0
 
     def close(self) -> None:

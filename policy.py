@@ -132,9 +132,16 @@ def _load(path: str | Path) -> tuple[dict, dict]:
     if not path.exists():
         raise CheckpointError(f"checkpoint '{path}' does not exist (train one with `python ppo_goal.py`, "
                               "or use the shipped results/policy.safetensors)")
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint '{path}' is a folder; give the policy.safetensors file inside it")
     with open(path, "rb") as f:
-        head = f.read(2)
-    if head[:1] == b"\x80" or head == b"PK":
+        head = f.read(9)
+    # A safetensors file starts with its header size (u64, little endian) and then the JSON header.
+    # Its first byte can be 0x80 (a header of 128 + 256k bytes), so test that before the pickle
+    # (0x80 protocol byte) and torch.save zip ("PK") signatures, or a good checkpoint is refused.
+    header_size = int.from_bytes(head[:8], "little")
+    safetensors_like = len(head) == 9 and head[8:9] == b"{" and header_size <= path.stat().st_size - 8
+    if not safetensors_like and (head[:1] == b"\x80" or head[:2] == b"PK"):
         raise CheckpointError(f"checkpoint '{path}' is a pickle/torch.save file; it is refused because "
                               "unpickling can run code. Policies are .safetensors files written by ppo_goal.py")
     try:

@@ -74,6 +74,10 @@ class Args:
     resample_goal_on_success: bool = True
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
+    """threads stepping the sims (GIL released in mj_step)"""
+    torch_threads: int = 1
+    """torch intra-op threads; 1 because the sims' threads already fill both cores and OpenMP
+    spin-waiting on a busy core slows every small matmul"""
 
     # Bookkeeping
     checkpoint_every: int = 10
@@ -128,6 +132,10 @@ class RewardNormalizer:
 def main() -> None:
     args = tyro.cli(Args)
     layout = load_layout(args.env)
+    for name in ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "checkpoint_every",
+                 "eval_every", "eval_goals", "episode_length", "nthread"):
+        if getattr(args, name) < 1:   # 0 would divide by zero or never step, after minutes of setup
+            raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.num_envs * args.num_steps < args.num_minibatches:
         raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
     batch_size = args.num_envs * args.num_steps
@@ -139,7 +147,13 @@ def main() -> None:
         raise UserError(f"--resume: no checkpoint in {run_dir} (give the --run-name of an earlier run)")
     if not args.resume and state_path.exists():
         raise UserError(f"{run_dir} already holds a run: pass --resume to continue it or choose another --run-name")
+    state = torch.load(state_path, weights_only=True) if args.resume else None
+    # The reward normaliser keeps one discounted return per env: another --num-envs cannot continue it.
+    if state is not None and len(state["reward_norm"]["ret"]) != args.num_envs:
+        raise UserError(f"--resume: {run_dir} was trained with --num-envs {len(state['reward_norm']['ret'])}, "
+                        f"not {args.num_envs}; resume with the same --num-envs")
 
+    torch.set_num_threads(args.torch_threads)
     random.seed(args.seed)
     np.random.seed(args.seed)
     torch.manual_seed(args.seed)
@@ -157,7 +171,6 @@ def main() -> None:
         agent, _ = load_policy(policy_path)
         agent.train()
         optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
-        state = torch.load(state_path, weights_only=True)
         optimizer.load_state_dict(state["optimizer"])
         reward_norm.load(state["reward_norm"])
         torch.set_rng_state(state["torch_rng"])
@@ -277,8 +290,10 @@ def main() -> None:
                     entropy_loss = entropy.mean()
                     loss = pg_loss - args.ent_coef * entropy_loss + v_loss * args.vf_coef
                     if not torch.isfinite(loss):
+                        kept = (f"the last good checkpoint in {run_dir} is kept" if state_path.exists()
+                                else "no checkpoint had been written yet")
                         raise UserError(f"NaN/inf in the PPO loss at step {global_step:,} (iteration {iteration}); "
-                                        f"stopped without saving, the last good checkpoint in {run_dir} is kept. "
+                                        f"stopped without saving, {kept}. "
                                         "Try a lower --learning-rate or smaller reward coefficients")
                     optimizer.zero_grad()
                     loss.backward()

@@ -64,19 +64,27 @@ class AntGoalSims:
         self.elapsed = np.zeros(num, dtype=np.int64)
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
-        self._pool = ThreadPoolExecutor(nthread) if nthread > 1 and num > 1 else None
-        self._chunks = [c for c in np.array_split(np.arange(num), nthread) if len(c)] if self._pool else None
+        self.nthread = max(1, int(nthread))
+        self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
+        self.blocks_per_thread = 4
+        # Views into each MjData, made once: every attribute access on an MjData builds a new
+        # array object, and at 1024 envs that per-env Python cost shows up in the step time.
+        self._qpos = [d.qpos for d in self.datas]
+        self._qvel = [d.qvel for d in self.datas]
+        self._ctrl = [d.ctrl for d in self.datas]
 
     # --- state ---------------------------------------------------------------------------------
     def qpos(self, idx=None) -> np.ndarray:
-        return np.stack([self.datas[i].qpos for i in self._idx(idx)])
+        """Joint positions (n, 15): torso xyz (m), torso quaternion (w, x, y, z), 8 hinge angles (rad)."""
+        return np.stack([self._qpos[i] for i in self._idx(idx).tolist()])
 
     def qvel(self, idx=None) -> np.ndarray:
-        return np.stack([self.datas[i].qvel for i in self._idx(idx)])
+        """Joint velocities (n, 14): torso linear (m/s) and angular (rad/s) velocity, 8 hinge rates."""
+        return np.stack([self._qvel[i] for i in self._idx(idx).tolist()])
 
     def xy(self, idx=None) -> np.ndarray:
         """Torso xy (n, 2) in metres."""
-        return np.stack([self.datas[i].qpos[:2] for i in self._idx(idx)])
+        return np.stack([self._qpos[i][:2] for i in self._idx(idx).tolist()])
 
     def observe(self, idx=None) -> np.ndarray:
         idx = self._idx(idx)
@@ -127,29 +135,42 @@ class AntGoalSims:
             self.goals[i] = self._disc_goal(i, d.qpos[:2]) if goals is None else np.asarray(goals)[k]
         self.elapsed[self._idx(idx)] = 0
 
-    def _physics(self, idx: np.ndarray, action: np.ndarray) -> None:
-        m = self.model
+    def _physics(self, idx: np.ndarray, action: np.ndarray):
+        """Step sims `idx` by one control step with `action` (n, 8).
 
-        def run(rows):
+        Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after. The workers copy the state
+        in and out themselves: that per-env Python then overlaps with the other threads' mj_step
+        (which releases the GIL) instead of running serially on the main thread afterwards.
+        """
+        m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
+        n = len(idx)
+        xy_before, qpos, qvel = np.empty((n, 2)), np.empty((n, m.nq)), np.empty((n, m.nv))
+        sims = idx.tolist()
+
+        def run(rows: range) -> None:
             for r in rows:
-                d = self.datas[idx[r]]
-                d.ctrl[:] = action[r]
-                mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+                i = sims[r]
+                xy_before[r] = qpos_v[i][:2]
+                ctrl_v[i][:] = action[r]
+                mujoco.mj_step(m, datas[i], nstep=FRAME_SKIP)
+                qpos[r], qvel[r] = qpos_v[i], qvel_v[i]
 
-        rows = np.arange(len(idx))
-        if self._pool is None or len(idx) < 2:
-            run(rows)
+        if self._pool is None or n < 2:
+            run(range(n))
         else:
-            list(self._pool.map(run, [c for c in np.array_split(rows, len(self._chunks)) if len(c)]))
+            # Several blocks of contiguous rows per thread, taken from the pool's queue: a thread
+            # that gets less CPU (another process on the machine) then takes fewer blocks, instead
+            # of the whole step waiting for its one fixed share.
+            bounds = np.linspace(0, n, min(self.nthread * self.blocks_per_thread, n) + 1).astype(int).tolist()
+            list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
+        return xy_before, qpos, qvel
 
     def step(self, action: np.ndarray, idx=None):
         """Step sims `idx` with `action` (n, 8). Returns obs (n, 29), reward, terminated, truncated, info."""
         idx = self._idx(idx)
         action = check_action(action, (len(idx), ACT_DIM))
-        xy_before = self.xy(idx)
+        xy_before, qpos, qvel = self._physics(idx, action)
         dist_before = np.linalg.norm(self.goals[idx] - xy_before, axis=1)
-        self._physics(idx, action)
-        qpos, qvel = self.qpos(idx), self.qvel(idx)
         xy = qpos[:, :2]
         finite = np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1)
         z_lo, z_hi = self.layout.healthy_z
@@ -182,13 +203,14 @@ class AntGoalSims:
 
 
 def check_action(action, shape) -> np.ndarray:
-    """Refuse wrong shapes and non-finite actions with a clear message; clip to [-1, 1]."""
+    """Refuse wrong shapes and non-finite actions with a clear message; clip to [-1, 1].
+
+    The shape must match exactly: reshaping anything of the right size would silently accept a
+    transposed (8, n) batch and scramble the motor commands across envs.
+    """
     a = np.asarray(action, dtype=np.float64)
     if a.shape != shape:
-        if a.size == np.prod(shape):
-            a = a.reshape(shape)
-        else:
-            raise ValueError(f"action must have shape {shape} (8 motor commands per env), got {a.shape}")
+        raise ValueError(f"action must have shape {shape} (8 motor commands per env), got {a.shape}")
     if not np.isfinite(a).all():
         raise ValueError("action contains NaN or inf: every motor command must be a finite number in [-1, 1]")
     return np.clip(a, -1.0, 1.0)
@@ -237,8 +259,8 @@ class AntGoalEnv(gymnasium.Env):
             self.sims.xy([0])[0])}
 
     def step(self, action):
-        obs, rew, term, trunc, info = self.sims.step(np.asarray(action).reshape(1, -1) if np.ndim(action) == 1
-                                                     else action, [0])
+        action = check_action(action, (ACT_DIM,))
+        obs, rew, term, trunc, info = self.sims.step(action[None], [0])
         return obs[0], float(rew[0]), bool(term[0]), bool(trunc[0]), {k: v[0] for k, v in info.items()}
 
     def get_state(self) -> np.ndarray:
@@ -268,6 +290,8 @@ class AntGoalVectorEnv(VectorEnv):
     resets that env, ignores its action and returns the first observation with reward 0.
     `reset(seed=s)` seeds env i with s + i, as `SyncVectorEnv` does, so env i equals a single
     env reset with seed s + i. Goals and full simulator states are set and read per env.
+    `info` has the same keys on every step; for a resetting env they describe its fresh start
+    (xy, descriptor, goal, distance), with reward terms and task_reward 0 and success False.
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
@@ -323,20 +347,24 @@ class AntGoalVectorEnv(VectorEnv):
         truncated = np.zeros(n, dtype=bool)
         resetting = np.flatnonzero(self._autoreset)
         stepping = np.flatnonzero(~self._autoreset)
-        info: dict[str, np.ndarray] = {}
+        # Every key on every step, even one where all envs reset (as all do after a common
+        # truncation): reward terms and task_reward are 0 and success False for resetting envs.
+        info: dict[str, np.ndarray] = {k: np.zeros(n) for k in REWARD_TERMS + ("task_reward", "distance")}
+        info["success"] = np.zeros(n, dtype=bool)
+        info.update({k: np.zeros((n, 2)) for k in ("descriptor", "goal", "xy")})
         if len(stepping):
             o, r, te, tr, inf = self.sims.step(actions[stepping], stepping)
             obs[stepping], reward[stepping], terminated[stepping], truncated[stepping] = o, r, te, tr
             for k, v in inf.items():
-                info[k] = np.zeros((n,) + v.shape[1:], dtype=v.dtype)
-                info[k][stepping] = v
+                info.setdefault(k, np.zeros((n,) + v.shape[1:], dtype=v.dtype))[stepping] = v
         if len(resetting):
+            # Resetting envs report their fresh state: start xy, new goal and its distance.
             self.sims.reset(resetting)
             obs[resetting] = self.sims.observe(resetting)
-            if "descriptor" in info:
-                info["descriptor"][resetting] = self.layout.clip_to_bounds(self.sims.xy(resetting))
-                info["xy"][resetting] = self.sims.xy(resetting)
-                info["goal"][resetting] = self.sims.goals[resetting]
+            xy, goal = self.sims.xy(resetting), self.sims.goals[resetting]
+            info["descriptor"][resetting] = self.layout.clip_to_bounds(xy)
+            info["xy"][resetting], info["goal"][resetting] = xy, goal
+            info["distance"][resetting] = np.linalg.norm(goal - xy, axis=1)
         info["autoreset"] = self._autoreset.copy()
         self._autoreset = terminated | truncated
         return obs, reward, terminated, truncated, info

@@ -182,16 +182,21 @@ def layout_from_dict(d: dict, where: str = "layout") -> Layout:
 
 
 def load_layout(name_or_path: str | Path | Layout) -> Layout:
-    """A built-in layout name (`ant_maze`, `ant_trap`, `ant_open`) or a path to a layout JSON."""
+    """A built-in layout name (`ant_maze`, `ant_trap`, `ant_open`), a layout .json or an ASCII .txt map."""
     if isinstance(name_or_path, Layout):
         return name_or_path
     s = str(name_or_path)
     path = Path(s)
+    if path.suffix == ".txt":
+        from envs.ascii_maze import load_ascii_layout
+        layout = load_ascii_layout(path)
+        object.__setattr__(layout, "source", s)
+        return layout
     if not (path.suffix == ".json" or path.exists()):
         path = LAYOUT_DIR / f"{s}.json"
         if not path.exists():
             raise LayoutError(f"unknown env '{s}': known layouts are {', '.join(known_layouts())}, "
-                              "or give a path to a layout .json")
+                              "or give a path to a layout .json or an ASCII .txt map")
     if not path.exists():
         raise LayoutError(f"layout file '{s}' does not exist")
     try:

@@ -19,10 +19,10 @@ import numpy as np
 
 @dataclass(frozen=True)
 class RewardConfig:
-    goal: float = -0.05        # c_g: distance penalty, d^2 beyond 1 m, d within
-    ctrl: float = -0.1         # c_a: on ||a||^2, a in [-1, 1]^8
+    goal: float = -0.02        # c_g: distance penalty, d^2 beyond 1 m, d within
+    ctrl: float = -0.05        # c_a: on ||a||^2, a in [-1, 1]^8
     orientation: float = -0.05  # c_R: on |roll| + |pitch| (rad)
-    angvel: float = -0.02      # c_w: on ||torso angular velocity|| (rad/s)
+    angvel: float = -0.01      # c_w: on ||torso angular velocity|| (rad/s)
     alive: float = 1.0         # c_alive * r_alive per healthy step
     progress: float = 2.0      # shaping: per m/s of velocity toward the goal
     success: float = 5.0       # shaping: bonus on a step that ends within the success radius

@@ -1,0 +1,58 @@
+"""Ground truth for judging a plan, from the geometry alone (the planner never sees it).
+
+A cell is free when its centre keeps `body_radius` clearance from every wall; two 8-neighbouring
+free cells are joined when the straight segment between their centres keeps that clearance too.
+Reachable = free and connected to the start cell.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from envs.layout import Layout
+
+ANT_BODY_RADIUS = 0.4   # torso sphere 0.25 m plus part of the hips; legs reach further but fold
+
+
+def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
+    """Distance (m) from points (n, 2) to the nearest wall surface (negative inside); inf without walls."""
+    pts = np.asarray(pts, dtype=float).reshape(-1, 2)
+    out = np.full(len(pts), np.inf)
+    for w in layout.walls:
+        a, b = np.asarray(w.start), np.asarray(w.end)
+        ab = b - a
+        t = np.clip(((pts - a) @ ab) / max(ab @ ab, 1e-12), 0.0, 1.0)
+        out = np.minimum(out, np.linalg.norm(pts - (a + t[:, None] * ab), axis=1) - w.radius)
+    for bx in layout.boxes:
+        q = np.abs(pts - np.asarray(bx.center)) - np.asarray(bx.half_size)
+        outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+        out = np.minimum(out, outside + np.minimum(q.max(axis=1), 0.0))
+    return out
+
+
+def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, step: float = 0.1) -> np.ndarray:
+    """Boolean (nx, ny): cells the ant could reach from the start cell."""
+    nx, ny = layout.resolution
+    centers = np.array([[layout.cell_center((i, j)) for j in range(ny)] for i in range(nx)])
+    free = (wall_clearance(layout, centers.reshape(-1, 2)) > body_radius).reshape(nx, ny)
+    start = tuple(int(c) for c in layout.cell_of(layout.start))
+    seen = np.zeros((nx, ny), dtype=bool)
+    if not free[start]:
+        return seen
+    seen[start] = True
+    todo = deque([start])
+    while todo:
+        u = todo.popleft()
+        for di in (-1, 0, 1):
+            for dj in (-1, 0, 1):
+                v = (u[0] + di, u[1] + dj)
+                if (di, dj) == (0, 0) or not (0 <= v[0] < nx and 0 <= v[1] < ny) or seen[v] or not free[v]:
+                    continue
+                a, b = centers[u], centers[v]
+                n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+                seg = a + np.linspace(0, 1, n)[:, None] * (b - a)
+                if (wall_clearance(layout, seg) > body_radius).all():
+                    seen[v] = True
+                    todo.append(v)
+    return seen

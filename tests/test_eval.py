@@ -1,0 +1,114 @@
+"""Corrected metrics: archive insertion, QD-score offset, coverage, DEM; bad input to the CLIs."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import eval_corrected as ec
+from envs import load_layout
+from policy import Agent, save_policy
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_metrics_on_known_results():
+    layout = load_layout("ant_trap")         # 32 x 32 cells, offset 3.38 x 250
+    routes = [ec.Route((0, 16), np.zeros((1, 2))), ec.Route((1, 16), np.zeros((1, 2))),
+              ec.Route((5, 5), np.zeros((1, 2)))]
+    c0, c1, c2 = (layout.cell_center(r.cell) for r in routes)
+    # routes 0 and 1 both end in cell (0, 16): they compete, the better objective stays
+    final_xy = np.stack([np.stack([c0, c0 + 0.1]), np.stack([c0, c0]), np.stack([c2, c2])])
+    objective = np.array([[100.0, 200.0], [50.0, 50.0], [-10.0, 10.0]])
+    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool)}
+    m, archive, dem_grid = ec.corrected_metrics(layout, routes, res, "mean")
+    offset = 3.38 * 250
+    assert m["filled_cells"] == 2
+    assert m["coverage"] == pytest.approx(2 / 1024)
+    assert m["qd_score"] == pytest.approx((150.0 + offset) + (0.0 + offset))
+    assert m["best"] == pytest.approx(150.0 + offset)
+    expected_dem = np.mean([np.mean([0.0, np.sqrt(0.02)]), np.linalg.norm(c0 - c1), 0.0])
+    assert m["dem"] == pytest.approx(expected_dem)
+    assert dem_grid[1, 16] == pytest.approx(np.linalg.norm(c0 - c1))
+    m_med, _, _ = ec.corrected_metrics(layout, routes, {**res, "objective": np.array(
+        [[100.0, 200.0, 0.0], [50, 50, 50], [-10, 10, 500]])[:, :2]}, "median")
+    assert m_med["filled_cells"] == 2
+
+
+def test_evaluate_routes_runs_full_episodes():
+    layout = load_layout("ant_trap")
+    agent = Agent()
+    routes = [ec.Route((0, 16), np.array([layout.cell_center((0, 16)), layout.cell_center((1, 16))]))]
+    res = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
+    assert res["objective"].shape == (1, 3) and res["final_xy"].shape == (1, 3, 2)
+    assert np.all(res["final_xy"][..., 0] >= 0)           # clipped to the trap's bounds
+    # reruns agree exactly; another batch size changes only float32 rounding in the policy's matmuls
+    res2 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
+    np.testing.assert_array_equal(res["objective"], res2["objective"])
+    res3 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
+    np.testing.assert_allclose(res["objective"], res3["objective"], rtol=1e-6)
+
+
+def test_table_lists_ours_beside_paper(tmp_path):
+    row = {"qd_score": 4.0e5, "coverage": 0.5, "best": 1000.0, "dem": 0.3, "num_evals": 50, "aggregate": "mean",
+           "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
+    ec.write_table({"ant_trap": {ec.METHOD: row}}, tmp_path / "t.md")
+    text = (tmp_path / "t.md").read_text()
+    assert "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |" in text
+    assert "| GCRL + Dijkstra (paper, Brax) | 4.48 | 42.93% | 1090 | 0.39 | 29.11 | 54.33% | 12034 | 0.52 |" in text
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def tiny_plan(tmp_path_factory):
+    d = tmp_path_factory.mktemp("plan")
+    ckpt = d / "p.safetensors"
+    save_policy(ckpt, Agent(), {"env": "ant_open", "goal_radius": 3.0, "success_radius": 0.5})
+    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
+             "--out", str(d / "plan.json"), "--journal", str(d / "j.jsonl"))
+    assert r.returncode == 0, r.stderr
+    return d, ckpt
+
+
+def test_planner_cli_writes_plan_and_png(tiny_plan):
+    d, ckpt = tiny_plan
+    plan = json.loads((d / "plan.json").read_text())
+    assert plan["env"] == "ant_trap" and len(plan["cells"]) == 32 * 32
+    for key in ("layout", "ckpt", "probes", "env_steps", "wall_time_s", "args"):
+        assert key in plan
+    assert sum(c["reached"] for c in plan["cells"]) >= 1
+    assert (d / "plan.png").stat().st_size > 1000
+
+
+def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
+    d, _ = tiny_plan
+    r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--out",
+             str(tmp_path / "m.json"), "--figures", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    row = json.loads((tmp_path / "m.json").read_text())["ant_trap"][ec.METHOD]
+    for key in ("qd_score", "coverage", "best", "dem", "num_evals", "aggregate", "episode_length", "plan", "ckpt",
+                "wall_time_s"):
+        assert key in row
+    assert 0 < row["coverage"] <= 1 and row["num_evals"] == 1
+    assert (tmp_path / "m.md").exists() and (tmp_path / "corrected_archive_ant_trap.png").exists()
+
+
+@pytest.mark.parametrize("make_args, message", [
+    (lambda d: ["eval_corrected.py", "--plan", str(d / "plan.json"), "--env", "ant_maze"], "was made for layout"),
+    (lambda d: ["eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "0"], "--num-evals"),
+    (lambda d: ["eval_corrected.py", "--plan", str(d / "missing.json")], "does not exist"),
+    (lambda d: ["eval_corrected.py", "--plan", str(d / "j.jsonl")], "corrupt"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "nope.safetensors")], "does not exist"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--env", "moon"], "unknown env"),
+])
+def test_bad_input_one_line(tiny_plan, make_args, message):
+    d, _ = tiny_plan
+    r = _cli(*make_args(d))
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert r.stderr.strip().startswith("error:") and len(r.stderr.strip().splitlines()) == 1

@@ -1,0 +1,135 @@
+"""The planner against ground truth: with a stand-in probe that succeeds exactly when the straight
+segment between two cell centres is free of walls, Dijkstra's distances must equal networkx's
+shortest paths on the true free-cell graph, and no tree edge may cross a wall."""
+import json
+
+import networkx as nx
+import numpy as np
+import pytest
+
+import dijkstra_planner as dp
+from envs.layout import layout_from_dict
+
+BODY = 0.3   # clearance (m) the stand-in keeps from a wall's surface
+
+
+def small_layout():
+    return layout_from_dict({
+        "name": "tiny", "walls": [{"from": [3.0, -0.2], "to": [3.0, 3.2], "radius": 0.25}],
+        "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [6, 6]}, "resolution": [6, 6],
+        "episode_length": 100, "task_reward": {"kind": "forward_velocity"}, "reward_offset": 0.0})
+
+
+def seg_dist(p, q, a, b):
+    """Smallest distance between segments pq and ab (2-D)."""
+    def pt_seg(x, a, b):
+        t = np.clip(np.dot(x - a, b - a) / max(np.dot(b - a, b - a), 1e-12), 0, 1)
+        return np.linalg.norm(x - (a + t * (b - a)))
+    d1, d2 = q - p, b - a
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) > 1e-12:
+        t = ((a - p)[0] * d2[1] - (a - p)[1] * d2[0]) / den
+        u = ((a - p)[0] * d1[1] - (a - p)[1] * d1[0]) / den
+        if 0 <= t <= 1 and 0 <= u <= 1:
+            return 0.0
+    return min(pt_seg(p, a, b), pt_seg(q, a, b), pt_seg(a, p, q), pt_seg(b, p, q))
+
+
+def free_edge(layout, u, v):
+    p, q = layout.cell_center(u), layout.cell_center(v)
+    return all(seg_dist(p, q, np.array(w.start), np.array(w.end)) > w.radius + BODY for w in layout.walls)
+
+
+class StraightLineRunner:
+    """Stand-in for ProbeRunner: the torso moves straight to the goal unless a wall is in the way."""
+
+    def __init__(self, layout):
+        self.layout, self.env_steps, self.calls = layout, 0, 0
+
+    def run(self, probes, states):
+        self.calls += len(probes)
+        for p in probes:
+            p.success = free_edge(self.layout, p.src, p.dst)
+            p.steps = 10
+            p.end_state = np.array([*self.layout.cell_center(p.dst)])
+
+
+def truth_graph(layout):
+    g = nx.Graph()
+    nxc, nyc = layout.resolution
+    for i in range(nxc):
+        for j in range(nyc):
+            for di, dj in dp.NEIGHBOURS:
+                v = (i + di, j + dj)
+                if 0 <= v[0] < nxc and 0 <= v[1] < nyc and free_edge(layout, (i, j), v):
+                    g.add_edge((i, j), v, weight=float(np.linalg.norm(
+                        layout.cell_center((i, j)) - layout.cell_center(v))))
+    return g
+
+
+@pytest.mark.parametrize("mode", ["exact", "frontier"])
+def test_distances_equal_networkx(mode):
+    layout = small_layout()
+    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), mode=mode, band=0.0 if mode == "exact" else 1.0,
+                  progress=False)
+    truth = nx.single_source_dijkstra_path_length(truth_graph(layout), (0, 0))
+    nxc, nyc = layout.resolution
+    for i in range(nxc):
+        for j in range(nyc):
+            if (i, j) in truth:
+                assert res["dist"][i, j] == pytest.approx(truth[(i, j)], abs=1e-9), (i, j)
+            else:
+                assert not np.isfinite(res["dist"][i, j])
+    # no shortest-path-tree edge crosses the wall
+    for i in range(nxc):
+        for j in range(nyc):
+            par = res["parent"][i, j]
+            if par[0] >= 0:
+                assert free_edge(layout, tuple(par), (i, j))
+    # cells on the far side of the wall are reached around its end, so further than straight line
+    assert res["dist"][4, 0] > np.linalg.norm(layout.cell_center((4, 0)) - layout.cell_center((0, 0))) + 0.5
+
+
+def test_frontier_mode_probes_in_large_batches():
+    layout = small_layout()
+    sizes = []
+
+    class Counting(StraightLineRunner):
+        def run(self, probes, states):
+            sizes.append(len(probes))
+            super().run(probes, states)
+
+    dp.plan(layout, Counting(layout), np.zeros(2), mode="frontier", band=2.0, progress=False)
+    frontier_calls = len(sizes)
+    sizes.clear()
+    dp.plan(layout, Counting(layout), np.zeros(2), mode="exact", progress=False)
+    assert frontier_calls < len(sizes)
+
+
+def test_resume_replays_journal_and_yields_same_plan(tmp_path):
+    layout = small_layout()
+    journal = tmp_path / "j.jsonl"
+    full = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), journal_path=journal, progress=False)
+    lines = journal.read_text().splitlines()
+    journal.write_text("\n".join(lines[: len(lines) // 2]) + "\n" + lines[len(lines) // 2][:17])  # cut mid-line
+    runner = StraightLineRunner(layout)
+    resumed = dp.plan(layout, runner, np.zeros(2), journal_path=journal, resume=True, progress=False)
+    np.testing.assert_array_equal(full["dist"], resumed["dist"])
+    np.testing.assert_array_equal(full["parent"], resumed["parent"])
+    assert 0 < runner.calls < full["probes"]
+    assert resumed["probes_replayed"] > 0
+
+
+def test_plan_json_lists_every_cell_with_paths():
+    layout = small_layout()
+    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), progress=False)
+    cells = dp.plan_to_json(layout, res)
+    assert len(cells) == 36
+    json.dumps(cells)
+    start = next(c for c in cells if c["index"] == [0, 0])
+    assert start["reached"] and start["dist"] == 0.0 and start["parent"] is None
+    for c in cells:
+        if c["reached"]:
+            assert c["path"][0] == start["center"] and c["path"][-1] == c["center"]
+        else:
+            assert c["dist"] is None and c["path"] == []

@@ -1,0 +1,391 @@
+"""Tests of the PPO trainer (ppo_goal.py), its checkpoints (policy.py) and its MCAP log (mcap_log.py).
+
+Every training run here is tiny (8 envs x 16 steps = 128 steps per update) so that the whole file
+stays well under two minutes on two busy cores. One module-scoped run (`smoke_run`, 2048 steps) is
+shared: tests that continue or break it work on a copy.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mcap.reader import make_reader
+from safetensors.torch import load_file, save_file
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import ppo_goal  # noqa: E402
+from envs import UserError  # noqa: E402
+from mcap_log import McapLogger, read_messages  # noqa: E402
+from policy import Agent, CheckpointError, load_policy, save_policy  # noqa: E402
+
+# 8 envs x 16 steps per update; evaluation only on the first and the last iteration, 2 goals per distance.
+TINY = ["--num-envs", "8", "--num-steps", "16", "--eval-every", str(10**9), "--eval-goals", "2",
+        "--checkpoint-every", "1"]
+SMOKE_STEPS = 2048                      # 16 updates
+UPDATE_KEYS = {"global_step", "learning_rate", "value_loss", "policy_loss", "entropy", "old_approx_kl",
+               "approx_kl", "clipfrac", "explained_variance", "steps_per_second", "collect_fraction"}
+EVAL_DISTANCES = ("0.75", "1.5", "2.5", "3")
+EVAL_STATS = ("goals", "success_rate", "fall_rate", "mean_steps", "mean_speed_mps")
+
+
+def train(monkeypatch, runs_dir: Path, *args: str) -> None:
+    """Run `ppo_goal.main` in this process with `args` on the command line."""
+    monkeypatch.setattr(sys, "argv", ["ppo_goal.py", "--runs-dir", str(runs_dir), *TINY, *args])
+    ppo_goal.main()
+
+
+def train_subprocess(runs_dir: Path, *args: str) -> subprocess.CompletedProcess:
+    """Run ppo_goal.py as a program (for exit codes and stderr), at most 120 s."""
+    return subprocess.run([sys.executable, str(ROOT / "ppo_goal.py"), "--runs-dir", str(runs_dir), *TINY, *args],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+
+
+def mcap_messages(path: Path) -> list[tuple[str, dict]]:
+    """(topic, decoded JSON) of every message, through the mcap library's own reader."""
+    with open(path, "rb") as f:
+        return [(ch.topic, json.loads(msg.data)) for _, ch, msg in make_reader(f).iter_messages()]
+
+
+def message_lines(stderr: str) -> list[str]:
+    """Non-empty stderr lines that are not tqdm's progress bar (which draws with carriage returns)."""
+    return [line for line in stderr.splitlines() if line.strip() and "\r" not in line and "step/s" not in line]
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> Path:
+    """runs/smoke after a 2048-step run with 50-step episodes (so that episodes end); its folder."""
+    runs = tmp_path_factory.mktemp("runs")
+    with pytest.MonkeyPatch.context() as mp:
+        train(mp, runs, "--run-name", "smoke", "--total-timesteps", str(SMOKE_STEPS), "--episode-length", "50")
+    return runs / "smoke"
+
+
+def copy_run(run_dir: Path, runs: Path) -> Path:
+    runs.mkdir(parents=True, exist_ok=True)
+    return Path(shutil.copytree(run_dir, runs / run_dir.name))
+
+
+# --- a short run: checkpoint and log ---------------------------------------------------------------
+def test_smoke_run_checkpoint_loads(smoke_run):
+    agent, meta = load_policy(smoke_run / "policy.safetensors")
+    assert (meta["obs_dim"], meta["act_dim"], meta["hidden"]) == (29, 8, [64, 64])
+    assert meta["env"] == "ant_open" and meta["goal_radius"] == 3.0 and meta["success_radius"] == 0.5
+    assert meta["global_step"] == SMOKE_STEPS
+    assert meta["args"]["num_envs"] == 8 and meta["args"]["total_timesteps"] == SMOKE_STEPS
+    assert meta["reward_config"] == meta["args"]["reward"]
+    # The observation normaliser was trained (16 updates x 128 observations) and saved with the weights.
+    assert float(agent.obs_count) == pytest.approx(SMOKE_STEPS, abs=1e-3)
+    a = agent.act(np.zeros((3, 29)))
+    assert a.shape == (3, 8) and np.isfinite(a).all() and (np.abs(a) <= 1).all()
+    state = torch.load(smoke_run / "trainer_state.pt", weights_only=True)
+    assert state["global_step"] == SMOKE_STEPS and state["iteration"] == SMOKE_STEPS // 128
+
+
+def test_smoke_run_mcap_decodes(smoke_run):
+    msgs = mcap_messages(smoke_run / "metrics.mcap")
+    updates = [m for t, m in msgs if t == "train/update"]
+    evals = [m for t, m in msgs if t == "eval/goal_reaching"]
+    episodes = [m for t, m in msgs if t == "train/episode"]
+    assert len(updates) == SMOKE_STEPS // 128
+    assert all(UPDATE_KEYS <= set(m) for m in updates)
+    assert [m["global_step"] for m in updates] == list(range(128, SMOKE_STEPS + 1, 128))
+    assert all(math.isfinite(m["value_loss"]) and m["steps_per_second"] > 0 for m in updates)
+    assert 0.0 < updates[-1]["learning_rate"] < updates[0]["learning_rate"] <= 3e-4   # annealed
+    # Evaluated on the first and the last iteration (--eval-every is far away).
+    assert [m["global_step"] for m in evals] == [128, SMOKE_STEPS]
+    for d in EVAL_DISTANCES:
+        assert all(f"d{d}/{k}" in evals[0] for k in EVAL_STATS)
+        assert evals[0][f"d{d}/goals"] == 2 and 0.0 <= evals[0][f"d{d}/success_rate"] <= 1.0
+    # 256 steps per env with 50-step episodes: every env finished several; truncation at exactly 50.
+    assert len(episodes) >= 8 * 4
+    assert all({"episodic_return", "episodic_length", "goals_reached", "fell"} <= set(m) for m in episodes)
+    assert all(m["episodic_length"] == 50 for m in episodes if not m["fell"])
+    assert all(1 <= m["episodic_length"] <= 50 for m in episodes)
+
+
+# --- --resume ------------------------------------------------------------------------------------------
+def test_resume_continues_step_count_and_log(smoke_run, tmp_path, monkeypatch, capsys):
+    run = copy_run(smoke_run, tmp_path / "runs")
+    train(monkeypatch, run.parent, "--run-name", "smoke", "--resume", "--total-timesteps", str(SMOKE_STEPS + 512),
+          "--episode-length", "50")
+    assert f"resuming {run} at step {SMOKE_STEPS:,}" in capsys.readouterr().out
+    _, meta = load_policy(run / "policy.safetensors")
+    assert meta["global_step"] == SMOKE_STEPS + 512
+    updates = [m["global_step"] for t, m in mcap_messages(run / "metrics.mcap") if t == "train/update"]
+    # The first run's 16 updates are still there, followed by the 4 new ones.
+    assert updates == list(range(128, SMOKE_STEPS + 512 + 1, 128))
+    episodes_before = [m for t, m in mcap_messages(smoke_run / "metrics.mcap") if t == "train/episode"]
+    episodes_after = [m for t, m in mcap_messages(run / "metrics.mcap") if t == "train/episode"]
+    assert episodes_after[:len(episodes_before)] == episodes_before
+
+
+def test_resume_refuses_other_num_envs(smoke_run, tmp_path, monkeypatch):
+    run = copy_run(smoke_run, tmp_path / "runs")
+    with pytest.raises(UserError, match="--num-envs 8"):
+        train(monkeypatch, run.parent, "--run-name", "smoke", "--resume", "--num-envs", "16")
+
+
+def test_resume_and_fresh_run_refuse_wrong_folder(smoke_run, tmp_path, monkeypatch):
+    with pytest.raises(UserError, match="no checkpoint"):
+        train(monkeypatch, tmp_path, "--run-name", "absent", "--resume")
+    with pytest.raises(UserError, match="already holds a run"):
+        train(monkeypatch, smoke_run.parent, "--run-name", "smoke")
+
+
+# --- GAE ------------------------------------------------------------------------------------------------
+def test_compute_gae_by_hand():
+    """T=3, N=1: step 0 truncated (done, not terminated), step 1 ordinary, step 2 terminated.
+
+    gamma 0.9, lambda 0.8, V = (0.5, 1.0, 1.5), V(next) = 2.0, r = (1, 2, 3):
+      t=2: delta = 3 + 0.9*2.0*(1-1) - 1.5 = 1.5          A = 1.5  (terminated: no bootstrap)
+      t=1: delta = 2 + 0.9*1.5 - 1.0 = 2.35               A = 2.35 + 0.72*1.5 = 3.43
+      t=0: delta = 1 + 0.9*1.0*(1-0) - 0.5 = 1.4          A = 1.4  (truncated: bootstrap kept, chain cut)
+    """
+    col = lambda *x: torch.tensor(x, dtype=torch.float32)[:, None]   # (T,) -> (T, 1)
+    adv, ret = ppo_goal.compute_gae(rewards=col(1, 2, 3), values=col(0.5, 1.0, 1.5), next_value=torch.tensor([2.0]),
+                                    terminated=col(0, 0, 1), dones=col(1, 0, 1), gamma=0.9, lam=0.8)
+    assert adv.shape == ret.shape == (3, 1)
+    torch.testing.assert_close(adv[:, 0], torch.tensor([1.4, 3.43, 1.5]))
+    torch.testing.assert_close(ret[:, 0], torch.tensor([1.9, 4.43, 3.0]))
+
+
+def test_compute_gae_no_dones_is_discounted_td_sum():
+    """Without dones, A_t = sum_k (gamma lambda)^k delta_{t+k}, bootstrapping from next_value at the end."""
+    rng = np.random.default_rng(0)
+    r, v, nv = rng.normal(size=(5, 2)), rng.normal(size=(5, 2)), rng.normal(size=2)
+    zeros = torch.zeros(5, 2, dtype=torch.float64)
+    adv, _ = ppo_goal.compute_gae(torch.as_tensor(r), torch.as_tensor(v), torch.as_tensor(nv), zeros, zeros, 0.99, 0.95)
+    v_next = np.vstack([v[1:], nv[None]])
+    delta = r + 0.99 * v_next - v
+    expected = np.array([sum((0.99 * 0.95) ** k * delta[t + k] for k in range(5 - t)) for t in range(5)])
+    np.testing.assert_allclose(adv.numpy(), expected, rtol=1e-12)
+
+
+# --- seeding --------------------------------------------------------------------------------------------
+def test_same_seed_same_first_update(tmp_path, monkeypatch):
+    weights = {}
+    for name, seed in (("a", 7), ("b", 7), ("c", 8)):
+        train(monkeypatch, tmp_path, "--run-name", name, "--seed", str(seed), "--total-timesteps", "128")
+        weights[name] = load_file(tmp_path / name / "policy.safetensors")
+    assert weights["a"].keys() == weights["b"].keys()
+    for k in weights["a"]:
+        assert torch.equal(weights["a"][k], weights["b"][k]), k
+    assert not torch.equal(weights["a"]["actor_mean.0.weight"], weights["c"]["actor_mean.0.weight"])
+    assert not torch.equal(weights["a"]["obs_mean"], weights["c"]["obs_mean"])   # other reset noise
+
+
+# --- refused checkpoints --------------------------------------------------------------------------------
+class _RunsCode:
+    """Unpickling this runs `exec`, which would create the marker file."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def __reduce__(self):
+        return exec, (f"open({str(self.marker)!r}, 'w').write('pwned')",)
+
+
+def test_load_policy_missing_file(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_policy(tmp_path / "nope.safetensors")
+
+
+def test_load_policy_folder(tmp_path):
+    with pytest.raises(CheckpointError, match="is a folder"):
+        load_policy(tmp_path)
+
+
+@pytest.mark.parametrize("first_bytes", [b"\x80", b"PK"], ids=["0x80", "PK"])
+def test_load_policy_accepts_header_size_that_looks_like_pickle(tmp_path, first_bytes):
+    """A safetensors header of 128 + 256k bytes starts the file with 0x80 (pickle's first byte), one of
+    0x4B50 + 65536k bytes with "PK" (zip's): such a checkpoint is still a good one."""
+    path, agent = tmp_path / "p.safetensors", Agent()
+    target = int.from_bytes(first_bytes, "little")
+    modulus = 256 ** len(first_bytes)
+    save_policy(path, agent, {"pad": ""})
+    pad = (target - int.from_bytes(path.read_bytes()[:8], "little")) % modulus
+    for extra in range(0, 64):   # safetensors pads the header to a multiple of 8: search near the estimate
+        save_policy(path, agent, {"pad": "x" * (pad + extra)})
+        if path.read_bytes()[:len(first_bytes)] == first_bytes:
+            break
+    assert path.read_bytes()[:len(first_bytes)] == first_bytes
+    loaded, meta = load_policy(path)
+    assert len(meta["pad"]) == pad + extra
+    torch.testing.assert_close(loaded.actor_logstd, agent.actor_logstd)
+
+
+@pytest.mark.parametrize("data", [b"", b"\x00" * 7, os.urandom(4096), b"\xff" * 8 + b"{not json"],
+                         ids=["empty", "short", "random", "huge-header"])
+def test_load_policy_corrupt_bytes(tmp_path, data):
+    path = tmp_path / "bad.safetensors"
+    path.write_bytes(data)
+    with pytest.raises(CheckpointError, match="corrupt or not a safetensors file"):
+        load_policy(path)
+
+
+def test_load_policy_truncated_file(tmp_path):
+    path = tmp_path / "p.safetensors"
+    save_policy(path, Agent(), {"env": "ant_open"})
+    path.write_bytes(path.read_bytes()[:-100])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_policy(path)
+
+
+@pytest.mark.parametrize("zipfile", [True, False], ids=["torch.save", "torch.save-legacy"])
+def test_load_policy_refuses_pickle_without_running_it(tmp_path, zipfile):
+    marker = tmp_path / "executed"
+    path = tmp_path / "evil.safetensors"
+    torch.save({"weights": Agent().state_dict(), "payload": _RunsCode(marker)}, path,
+               _use_new_zipfile_serialization=zipfile)
+    with pytest.raises(CheckpointError, match="pickle/torch.save file; it is refused"):
+        load_policy(path)
+    assert not marker.exists()
+    pickle.loads(pickle.dumps(_RunsCode(marker)))   # the payload is live: unpickling it does run code
+    assert marker.exists()
+
+
+def test_load_policy_refuses_plain_pickle(tmp_path):
+    """A protocol-0 pickle does not start with the pickle magic byte; safetensors refuses it as corrupt."""
+    marker = tmp_path / "executed"
+    path = tmp_path / "evil.safetensors"
+    path.write_bytes(pickle.dumps(_RunsCode(marker), protocol=0))
+    with pytest.raises(CheckpointError):
+        load_policy(path)
+    assert not marker.exists()
+
+
+def test_load_policy_refuses_other_obs_dim(tmp_path):
+    path = tmp_path / "p31.safetensors"
+    save_policy(path, Agent(obs_dim=31), {"env": "ant_open"})
+    with pytest.raises(CheckpointError, match="observations of size 31 and actions of size 8; this env has 29 and 8"):
+        load_policy(path)
+
+
+def test_load_policy_refuses_metadata_mismatch(tmp_path):
+    path = tmp_path / "p.safetensors"
+    tensors = {k: v.contiguous() for k, v in Agent(hidden=(32, 32)).state_dict().items()}
+    meta = {"format": 1, "obs_dim": 29, "act_dim": 8, "hidden": [64, 64]}
+    save_file(tensors, str(path), metadata={"gcrl": json.dumps(meta)})
+    with pytest.raises(CheckpointError, match="does not match its own metadata"):
+        load_policy(path)
+    save_file(tensors, str(path))   # no "gcrl" metadata at all
+    with pytest.raises(CheckpointError, match="no 'gcrl' metadata"):
+        load_policy(path)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    agent = Agent()
+    agent.update_obs_stats(torch.randn(64, 29, dtype=torch.float64) * 3 + 1)
+    save_policy(tmp_path / "p.safetensors", agent, {"env": "ant_open", "global_step": 5})
+    loaded, meta = load_policy(tmp_path / "p.safetensors")
+    obs = np.random.default_rng(1).normal(size=(10, 29))
+    np.testing.assert_array_equal(loaded.act(obs), agent.act(obs))
+    assert meta["global_step"] == 5 and meta["format"] == 1
+
+
+# --- normalisers ----------------------------------------------------------------------------------------
+def test_reward_normalizer_matches_numpy():
+    rng = np.random.default_rng(0)
+    n, steps, gamma = 4, 6, 0.9
+    rewards = rng.normal(2.0, 3.0, (steps, n))
+    terminated = np.zeros((steps, n))
+    terminated[2, 1] = terminated[4, 3] = 1.0
+    norm = ppo_goal.RewardNormalizer(n, gamma)
+    ret, rets, outs = np.zeros(n), [], []
+    for t in range(steps):
+        outs.append(norm(rewards[t], terminated[t]))
+        ret = ret * gamma * (1.0 - terminated[t]) + rewards[t]   # discounted return, cut by termination
+        rets.append(ret.copy())
+    rets = np.concatenate(rets)
+    # The prior (mean 0, var 1, count 1e-4) weighs 1e-4 against 24 samples.
+    assert norm.mean == pytest.approx(rets.mean(), rel=1e-4)
+    assert norm.var == pytest.approx(rets.var(), rel=1e-4)
+    assert norm.count == pytest.approx(n * steps, abs=1e-3)
+    np.testing.assert_allclose(outs[-1], rewards[-1] / np.sqrt(norm.var + 1e-8), rtol=1e-12)
+    # Round trip through the checkpoint state.
+    other = ppo_goal.RewardNormalizer(n, gamma)
+    other.load(norm.state())
+    assert (other.mean, other.var, other.count) == (norm.mean, norm.var, norm.count)
+    np.testing.assert_array_equal(other.ret, norm.ret)
+
+
+def test_reward_normalizer_clips():
+    norm = ppo_goal.RewardNormalizer(3, 0.99)
+    out = norm(np.array([1e3, 1e3, 1e3]), np.zeros(3))   # var ~ 25 after one constant batch: 1e3/5 > 10
+    np.testing.assert_array_equal(out, [10.0, 10.0, 10.0])
+    np.testing.assert_array_equal(ppo_goal.RewardNormalizer(3, 0.99)(-out * 100, np.zeros(3)), [-10.0] * 3)
+
+
+def test_agent_obs_stats_match_numpy():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(3.0, 2.0, (100, 29)), rng.normal(-1.0, 0.5, (50, 29))
+    agent = Agent()
+    agent.update_obs_stats(torch.as_tensor(a))
+    agent.update_obs_stats(torch.as_tensor(b, dtype=torch.float32))   # float32 input is promoted
+    both = np.vstack([a, b])
+    np.testing.assert_allclose(agent.obs_mean.numpy(), both.mean(0), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(agent.obs_var.numpy(), both.var(0), rtol=1e-5)
+    assert float(agent.obs_count) == pytest.approx(150, abs=1e-3)
+    x = np.vstack([both[:3], np.full((1, 29), 1e3)])
+    expected = np.clip((x - both.mean(0)) / np.sqrt(both.var(0) + 1e-8), -10, 10)
+    got = agent.normalize(torch.as_tensor(x))
+    assert got.dtype == torch.float32
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-4, atol=1e-4)
+    assert (got[3] == 10.0).all()
+
+
+# --- MCAP logger ----------------------------------------------------------------------------------------
+def test_mcap_log_is_readable_while_written_and_after_resume(tmp_path):
+    """Flushed messages are on disk before close (a killed run keeps them), and resume keeps them too."""
+    path = tmp_path / "m.mcap"
+    log = McapLogger(path, flush_every=5)
+    for i in range(12):
+        log.log("train/update", {"global_step": i})
+    assert [m["global_step"] for _, _, m in read_messages(path)] == list(range(10))   # no footer yet
+    log.close()
+    log = McapLogger(path, resume=True)
+    assert len(read_messages(path)) == 12            # copied and on disk before any new message
+    log.log("train/update", {"global_step": 12})
+    log.close()
+    assert [m["global_step"] for t, m in mcap_messages(path)] == list(range(13))
+
+
+# --- errors on the command line: one line, exit code 2, no traceback -------------------------------------
+def test_nan_reward_stops_with_one_line_and_keeps_checkpoint(smoke_run, tmp_path):
+    run = copy_run(smoke_run, tmp_path / "runs")
+    before = {name: (run / name).read_bytes() for name in ("policy.safetensors", "trainer_state.pt")}
+    proc = train_subprocess(run.parent, "--run-name", "smoke", "--resume", "--total-timesteps",
+                            str(SMOKE_STEPS + 256), "--reward.goal", "nan")
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr
+    lines = message_lines(proc.stderr)   # stderr also carries tqdm's bar, drawn before the error
+    assert len(lines) == 1 and lines[0].startswith("error: NaN/inf in the PPO loss at step 2,176"), proc.stderr
+    assert "the last good checkpoint" in lines[0]
+    for name, data in before.items():
+        assert (run / name).read_bytes() == data, f"{name} was overwritten"
+    assert len([m for t, m in mcap_messages(run / "metrics.mcap") if t == "train/update"]) == SMOKE_STEPS // 128
+
+
+def test_unknown_env_lists_layouts(tmp_path):
+    proc = train_subprocess(tmp_path, "--env", "nope")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error: unknown env 'nope': known layouts are ant_maze, ant_open, ant_trap")
+    assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not any(tmp_path.iterdir())   # refused before anything was written
+
+
+@pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
+def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
+    with pytest.raises(UserError, match=f"{flag} must be at least 1, got 0"):
+        train(monkeypatch, tmp_path, "--run-name", "x", flag, "0")
