@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench report clean
+.PHONY: demo test bench report reproduce install clean
 
 $(STAMP): requirements.txt
 	$(PY) -m venv $(VENV)
@@ -25,3 +25,13 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV)
+
+report: $(STAMP)
+	$(BIN)/python report.py
+
+reproduce: $(STAMP)
+	$(BIN)/python dijkstra_planner.py --env ant_trap
+	$(BIN)/python dijkstra_planner.py --env ant_maze
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
+	$(BIN)/python report.py

@@ -46,6 +46,9 @@ class Args:
     mode: Literal["frontier", "exact"] = "frontier"
     band: float = 1.0
     """frontier mode: pop every node within this many metres of the smallest tentative distance"""
+    margin: int = 2
+    """planning cells added outside the archive bounds on every side: the world goes on past the
+    bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
     probe_steps: int = 100
     """T: steps (0.05 s each) a probe may take"""
     success_radius: float | None = None
@@ -123,15 +126,26 @@ class ProbeRunner:
 
 
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "frontier",
-         band: float = 1.0, journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
-    """Dijkstra from the start cell. Returns dist (nx, ny), parent (nx, ny, 2) and probe counts."""
+         band: float = 1.0, margin: int = 0, journal_path: Path | None = None, resume: bool = False,
+         progress: bool = True) -> dict:
+    """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
+
+    Cells are archive indices (i, j); margin cells have indices below 0 or from nx on. Returns
+    `dist` (nx + 2m, ny + 2m) and `parent` (nx + 2m, ny + 2m, 2) indexed by (i + m, j + m),
+    the margin m, and probe counts.
+    """
     nx, ny = layout.resolution
+    m = int(margin)
     start = tuple(int(c) for c in layout.cell_of(layout.start))
-    dist = np.full((nx, ny), np.inf)
-    parent = np.full((nx, ny, 2), -1, dtype=int)
-    settled = np.zeros((nx, ny), dtype=bool)
+    dist = np.full((nx + 2 * m, ny + 2 * m), np.inf)
+    parent = np.full((nx + 2 * m, ny + 2 * m, 2), -(10**6), dtype=int)
+    settled = np.zeros((nx + 2 * m, ny + 2 * m), dtype=bool)
+
+    def at(c):
+        return c[0] + m, c[1] + m
+
     states = {start: start_state}
-    dist[start] = 0.0
+    dist[at(start)] = 0.0
     heap = [(0.0, start)]
 
     known: dict[tuple, Probe] = {}
@@ -155,9 +169,9 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             popped = []
             while heap and (not popped or (mode == "frontier" and heap[0][0] <= d_min + band)):
                 d, u = heapq.heappop(heap)
-                if settled[u] or d > dist[u]:
+                if settled[at(u)] or d > dist[at(u)]:
                     continue
-                settled[u] = True
+                settled[at(u)] = True
                 popped.append(u)
             if not popped:
                 continue
@@ -165,7 +179,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             for u in popped:
                 for di, dj in NEIGHBOURS:
                     v = (u[0] + di, u[1] + dj)
-                    if 0 <= v[0] < nx and 0 <= v[1] < ny and not settled[v]:
+                    if -m <= v[0] < nx + m and -m <= v[1] < ny + m and not settled[at(v)]:
                         p = known.get((u, v))
                         if p is None:
                             p = Probe(u, v)
@@ -183,41 +197,48 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
                 if not p.success:
                     continue
                 w = float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
-                nd = dist[p.src] + w
-                if nd < dist[p.dst] - 1e-12:
-                    dist[p.dst], parent[p.dst] = nd, p.src
+                nd = dist[at(p.src)] + w
+                if nd < dist[at(p.dst)] - 1e-12:
+                    dist[at(p.dst)], parent[at(p.dst)] = nd, p.src
                     states[p.dst] = p.end_state
                     heapq.heappush(heap, (nd, p.dst))
-            bar.update(len(popped))
+            bar.update(sum(0 <= u[0] < nx and 0 <= u[1] < ny for u in popped))
             bar.set_postfix(probes=probes_run, probes_s=f"{probes_run / max(time.time() - t0, 1e-9):.0f}")
     finally:
         bar.close()
         if journal is not None:
             journal.close()
-    return {"dist": dist, "parent": parent, "start": start, "probes": probes_run + probes_replayed,
+    return {"dist": dist, "parent": parent, "margin": m, "start": start, "probes": probes_run + probes_replayed,
             "probes_run": probes_run, "probes_replayed": probes_replayed}
 
 
-def tree_path(layout: Layout, parent: np.ndarray, cell) -> list[list[float]]:
+def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
+    """dist (nx, ny) and parent (nx, ny, 2) of the archive cells alone."""
+    m, (nx, ny) = result["margin"], layout.resolution
+    return result["dist"][m:m + nx, m:m + ny], result["parent"][m:m + nx, m:m + ny]
+
+
+def tree_path(layout: Layout, result: dict, cell) -> list[list[float]]:
     """Cell centres (m) from the start cell to `cell` along the shortest-path tree."""
-    path, c = [], tuple(cell)
-    while c[0] >= 0:
+    m, path, c = result["margin"], [], tuple(cell)
+    while c[0] > -(10**6):
         path.append(layout.cell_center(c).tolist())
-        c = tuple(parent[c])
+        c = tuple(result["parent"][c[0] + m, c[1] + m])
     return path[::-1]
 
 
 def plan_to_json(layout: Layout, result: dict) -> list[dict]:
     nx, ny = layout.resolution
+    dist, parent = archive_view(result, layout)
     cells = []
     for i in range(nx):
         for j in range(ny):
-            reached = bool(np.isfinite(result["dist"][i, j]))
-            par = result["parent"][i, j]
+            reached = bool(np.isfinite(dist[i, j]))
+            par = parent[i, j]
             cells.append({"index": [i, j], "center": layout.cell_center((i, j)).tolist(), "reached": reached,
-                          "dist": float(result["dist"][i, j]) if reached else None,
-                          "parent": [int(par[0]), int(par[1])] if reached and par[0] >= 0 else None,
-                          "path": tree_path(layout, result["parent"], (i, j)) if reached else []})
+                          "dist": float(dist[i, j]) if reached else None,
+                          "parent": [int(par[0]), int(par[1])] if reached and par[0] > -(10**6) else None,
+                          "path": tree_path(layout, result, (i, j)) if reached else []})
     return cells
 
 
@@ -290,7 +311,8 @@ def main() -> None:
     runner = ProbeRunner(agent, layout, args.probe_steps, success_radius, args.batch, args.nthread)
     t0 = time.time()
     try:
-        result = plan(layout, runner, start_state, mode=args.mode, band=args.band, journal_path=journal,
+        result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
+                      journal_path=journal,
                       resume=args.resume)
     finally:
         runner.close()

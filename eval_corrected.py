@@ -27,6 +27,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs.ground_truth import reachable_cells
 from envs.layout import layout_from_dict
 from policy import atomic_write, load_policy
 
@@ -70,6 +71,22 @@ class Args:
     seed: int = 0
 
 
+def advance_waypoints(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray,
+                      reach: float) -> np.ndarray:
+    """Index of each env's current waypoint: past every waypoint closer than `reach` (m), never past `last`.
+
+    wps (E, K, 2) padded waypoints, wp_i (E,) current indices, last (E,) final indices, xy (E, 2).
+    """
+    wp_i = wp_i.copy()
+    rows = np.arange(len(wp_i))
+    for _ in range(wps.shape[1]):
+        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < reach)
+        if not adv.any():
+            break
+        wp_i[adv] += 1
+    return wp_i
+
+
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = 1.0, seed: int = 0, batch: int = 256, nthread: int = 2,
                     progress: bool = True) -> dict:
@@ -108,12 +125,7 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
-                xy = sims.xy(a)
-                for _ in range(kmax):
-                    adv = (wp_i[a] < last[a]) & (np.linalg.norm(wps[a, wp_i[a]] - xy, axis=1) < reach)
-                    if not adv.any():
-                        break
-                    wp_i[a[adv]] += 1
+                wp_i[a] = advance_waypoints(wps[a], wp_i[a], last[a], sims.xy(a), reach)
                 sims.set_goal(wps[a, wp_i[a]], a)
                 _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
                 ret[a] += info["task_reward"]
@@ -145,6 +157,10 @@ def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate:
     for r, e in zip(routes, err):
         dem_grid[r.cell] = e
     stats = archive.stats
+    reachable = reachable_cells(layout)
+    filled = np.zeros(layout.resolution, dtype=bool)
+    if stats.num_elites:
+        filled[tuple(archive.int_to_grid_index(archive.data()["index"]).T)] = True
     metrics = {
         "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
         "coverage": float(stats.coverage),
@@ -153,6 +169,9 @@ def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate:
         "filled_cells": int(stats.num_elites),
         "evaluated_cells": len(routes),
         "fall_rate": float(res["fell"].mean()) if len(routes) else 0.0,
+        # judged against the geometry (the planner never saw it): filled cells among the reachable ones
+        "reachable_cells": int(reachable.sum()),
+        "coverage_of_reachable": float((filled & reachable).sum() / max(reachable.sum(), 1)),
     }
     return metrics, archive, dem_grid
 

@@ -66,7 +66,6 @@ class AntGoalSims:
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self.nthread = max(1, int(nthread))
         self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
-        self.blocks_per_thread = 4
         # Views into each MjData, made once: every attribute access on an MjData builds a new
         # array object, and at 1024 envs that per-env Python cost shows up in the step time.
         self._qpos = [d.qpos for d in self.datas]
@@ -158,10 +157,9 @@ class AntGoalSims:
         if self._pool is None or n < 2:
             run(range(n))
         else:
-            # Several blocks of contiguous rows per thread, taken from the pool's queue: a thread
-            # that gets less CPU (another process on the machine) then takes fewer blocks, instead
-            # of the whole step waiting for its one fixed share.
-            bounds = np.linspace(0, n, min(self.nthread * self.blocks_per_thread, n) + 1).astype(int).tolist()
+            # One contiguous block of rows per thread (finer blocks, for load balancing against
+            # other processes, measured no faster: bench/bench_env.py, BENCHMARKS.md).
+            bounds = np.linspace(0, n, min(self.nthread, n) + 1).astype(int).tolist()
             list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
         return xy_before, qpos, qvel
 

@@ -86,8 +86,9 @@ def map_to_layout_dict(rows: list[str], cell_size: float, name: str, archive_cel
         "name": name, "description": f"imported {W}x{H} block map, {s:g} m blocks",
         "walls": [], "boxes": boxes, "start": start,
         "bounds": {"low": [0.0, 0.0], "high": [W * s, H * s]}, "resolution": res,
-        # ~ time to walk the map's perimeter at 0.5 m/s
-        "episode_length": episode_length or max(250, int(2 * (W + H) * s / 0.5 / 0.05 / 4)),
+        # time to walk through every free block at 0.5 m/s: enough for the longest corridor
+        "episode_length": episode_length or max(250, int(sum(len(r) - r.count("1")
+                                                             for r in rows) * s / 0.5 / 0.05)),
         "healthy_z": [0.2, 5.0],
         "task_reward": {"kind": "distance_to_target", "target": goal} if goal else {"kind": "forward_velocity"},
         # distance tasks: the largest distance in the map, so objective + offset x length >= 0 (as QDax's 40.32)

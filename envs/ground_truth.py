@@ -31,28 +31,35 @@ def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, step: float = 0.1) -> np.ndarray:
-    """Boolean (nx, ny): cells the ant could reach from the start cell."""
+def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
+                    step: float = 0.1) -> np.ndarray:
+    """Boolean (nx, ny): archive cells the ant could reach from the start cell.
+
+    Paths may pass through `margin` rings of cells outside the archive bounds, as the planner's
+    may (the world does not end at the bounds; AntTrap's only exit lies at x < 0).
+    """
     nx, ny = layout.resolution
-    centers = np.array([[layout.cell_center((i, j)) for j in range(ny)] for i in range(nx)])
-    free = (wall_clearance(layout, centers.reshape(-1, 2)) > body_radius).reshape(nx, ny)
-    start = tuple(int(c) for c in layout.cell_of(layout.start))
-    seen = np.zeros((nx, ny), dtype=bool)
-    if not free[start]:
-        return seen
-    seen[start] = True
-    todo = deque([start])
-    while todo:
-        u = todo.popleft()
-        for di in (-1, 0, 1):
-            for dj in (-1, 0, 1):
-                v = (u[0] + di, u[1] + dj)
-                if (di, dj) == (0, 0) or not (0 <= v[0] < nx and 0 <= v[1] < ny) or seen[v] or not free[v]:
-                    continue
-                a, b = centers[u], centers[v]
-                n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
-                seg = a + np.linspace(0, 1, n)[:, None] * (b - a)
-                if (wall_clearance(layout, seg) > body_radius).all():
-                    seen[v] = True
-                    todo.append(v)
-    return seen
+    m = int(margin)
+    idx = np.stack(np.meshgrid(np.arange(-m, nx + m), np.arange(-m, ny + m), indexing="ij"), -1)
+    centers = layout.cell_center(idx)                                  # (nx + 2m, ny + 2m, 2)
+    free = (wall_clearance(layout, centers.reshape(-1, 2)) > body_radius).reshape(centers.shape[:2])
+    start = tuple(int(c) + m for c in layout.cell_of(layout.start))
+    seen = np.zeros(free.shape, dtype=bool)
+    if free[start]:
+        seen[start] = True
+        todo = deque([start])
+        while todo:
+            u = todo.popleft()
+            for di in (-1, 0, 1):
+                for dj in (-1, 0, 1):
+                    v = (u[0] + di, u[1] + dj)
+                    if ((di, dj) == (0, 0) or not (0 <= v[0] < free.shape[0] and 0 <= v[1] < free.shape[1])
+                            or seen[v] or not free[v]):
+                        continue
+                    a, b = centers[u], centers[v]
+                    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+                    seg = a + np.linspace(0, 1, n)[:, None] * (b - a)
+                    if (wall_clearance(layout, seg) > body_radius).all():
+                        seen[v] = True
+                        todo.append(v)
+    return seen[m:m + nx, m:m + ny]

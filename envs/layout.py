@@ -104,7 +104,7 @@ class Layout:
 
 
 def known_layouts() -> list[str]:
-    return sorted(p.stem for p in LAYOUT_DIR.glob("*.json"))
+    return sorted(p.stem for p in [*LAYOUT_DIR.glob("*.json"), *LAYOUT_DIR.glob("*.txt")])
 
 
 def _pair(d: dict, key: str, where: str, positive: bool = False) -> tuple[float, float]:
@@ -193,6 +193,8 @@ def load_layout(name_or_path: str | Path | Layout) -> Layout:
         object.__setattr__(layout, "source", s)
         return layout
     if not (path.suffix == ".json" or path.exists()):
+        if (LAYOUT_DIR / f"{s}.txt").exists():
+            return load_layout(LAYOUT_DIR / f"{s}.txt")
         path = LAYOUT_DIR / f"{s}.json"
         if not path.exists():
             raise LayoutError(f"unknown env '{s}': known layouts are {', '.join(known_layouts())}, "

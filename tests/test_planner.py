@@ -133,3 +133,23 @@ def test_plan_json_lists_every_cell_with_paths():
             assert c["path"][0] == start["center"] and c["path"][-1] == c["center"]
         else:
             assert c["dist"] is None and c["path"] == []
+
+
+def test_margin_lets_plans_leave_the_bounds():
+    """A U around the start whose mouth lies on the archive edge (as AntTrap's): the exit is outside."""
+    layout = layout_from_dict({
+        "name": "u", "walls": [{"from": [0.0, 2.0], "to": [3.0, 2.0], "radius": 0.25},
+                               {"from": [0.0, -2.0], "to": [3.0, -2.0], "radius": 0.25},
+                               {"from": [3.0, -2.0], "to": [3.0, 2.0], "radius": 0.25}],
+        "start": [0.5, 0.0], "bounds": {"low": [0, -5], "high": [6, 5]}, "resolution": [6, 10],
+        "episode_length": 100, "task_reward": {"kind": "forward_velocity"}, "reward_offset": 0.0})
+    inside = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), margin=0, progress=False)
+    outside = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), margin=2, progress=False)
+    d0, _ = dp.archive_view(inside, layout)
+    d2, _ = dp.archive_view(outside, layout)
+    assert not np.isfinite(d0[5, 5]) and np.isfinite(d2[5, 5])
+    cells = dp.plan_to_json(layout, outside)
+    far = next(c for c in cells if c["index"] == [5, 5])
+    assert min(x for x, _ in far["path"]) < 0          # the route leaves the bounds and comes back
+    from envs.ground_truth import reachable_cells
+    assert not reachable_cells(layout, margin=0)[5, 5] and reachable_cells(layout, margin=2)[5, 5]

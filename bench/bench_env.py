@@ -1,0 +1,236 @@
+"""Environment throughput, in env steps/s (one step = 0.05 s = 5 MuJoCo steps), on each layout:
+
+  (a) raw      one thread, `mujoco.mj_step(m, d, nstep=5)` on the env's own model, random controls:
+               the per-core physics ceiling, no env logic at all;
+  (b) rollout  `mujoco.rollout.Rollout(nthread)` stepping the same batch (the alternative to the
+               env's thread pool; stateless: every call zeroes the solver warmstart);
+  (c) native   `AntGoalVectorEnv` (thread pool over MjData) with random actions, several sizes;
+  (d) sync     `gymnasium.vector.SyncVectorEnv` of 8 `AntGoalEnv`.
+
+Every measurement resets an ant whose torso leaves the layout's healthy z range, as the envs do.
+Prints a markdown table with the ratios to (a) and (d), and writes bench/results/bench_env.json.
+Other processes on the machine make the absolute numbers noisy; compare ratios within one run.
+
+    .venv/bin/python bench/bench_env.py [--layouts ant_maze ant_trap] [--seconds 1] [--repeats 1]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from functools import partial
+from pathlib import Path
+from typing import Callable
+
+import gymnasium
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # run as a script from anywhere: `envs` lives at the repository root
+
+from envs import ACT_DIM, AntGoalEnv, AntGoalVectorEnv, load_layout, run_cli  # noqa: E402
+from envs.errors import UserError  # noqa: E402
+from envs.model import FRAME_SKIP, build_model  # noqa: E402
+
+OUT = ROOT / "bench" / "results" / "bench_env.json"
+NPOOL = 8      # distinct random action batches, cycled, so that drawing them is not timed
+
+Stepper = tuple[Callable[[], None], int]   # (one call, env steps it makes)
+
+
+def timed(step: Callable[[], None], env_steps: int, seconds: float) -> tuple[float, float, float]:
+    """Call `step` (which makes `env_steps` env steps) for about `seconds`.
+
+    Returns (env steps/s of wall time, CPU microseconds per env step summed over all of this
+    process's threads, CPU microseconds per env step of the calling thread alone). The CPU costs
+    hardly depend on what else runs on the machine, where the throughput depends on the cores we
+    got; the calling thread's share is the serial part that worker threads cannot overlap.
+    """
+    step()                                   # warm-up: first-touch allocation, thread start
+    calls, t0, c0, m0 = 0, time.perf_counter(), time.process_time(), time.thread_time()
+    while time.perf_counter() - t0 < seconds:
+        step()
+        calls += 1
+    wall, cpu, main = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+    n = calls * env_steps
+    return n / wall, cpu / n * 1e6, main / n * 1e6
+
+
+def raw_stepper(layout, rng, chunk: int = 64) -> Stepper:
+    """(a) One MjData in a plain loop; `chunk` env steps per call keep the timer out of the loop."""
+    m = build_model(layout)
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    ctrl = rng.uniform(-1, 1, (chunk, ACT_DIM))
+    z_lo, z_hi = layout.healthy_z
+
+    def step():
+        for c in ctrl:
+            d.ctrl[:] = c
+            mujoco.mj_step(m, d, nstep=FRAME_SKIP)
+            if not z_lo <= d.qpos[2] <= z_hi:
+                mujoco.mj_resetData(m, d)
+                mujoco.mj_forward(m, d)
+    return step, chunk
+
+
+def rollout_stepper(layout, rng, n: int, nthread: int) -> Stepper:
+    """(b) One `Rollout.rollout` call per env step of the batch (n, nstep = 5), controls held."""
+    m = build_model(layout)
+    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS             # what rollout takes and returns
+    d0 = mujoco.MjData(m)
+    mujoco.mj_forward(m, d0)
+    init = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d0, init, spec)
+    z = 1 + 2                                              # FULLPHYSICS = [time, qpos, qvel, ...]
+    assert init[z] == d0.qpos[2]
+    state = np.tile(init, (n, 1))
+    out = np.empty((n, FRAME_SKIP, len(init)))             # reused: no allocation per call
+    ctrl = rng.uniform(-1, 1, (NPOOL, n, 1, ACT_DIM))       # nstep axis 1: rollout tiles it to 5
+    runner, datas = rollout.Rollout(nthread=nthread), [mujoco.MjData(m) for _ in range(nthread)]
+    z_lo, z_hi = layout.healthy_z
+    k = [0]
+
+    def step():
+        runner.rollout(m, datas, state, ctrl[k[0] % NPOOL], nstep=FRAME_SKIP, state=out)
+        state[:] = out[:, -1]
+        state[(state[:, z] < z_lo) | (state[:, z] > z_hi)] = init
+        k[0] += 1
+    return step, n
+
+
+def native_stepper(layout, rng, n: int, nthread: int) -> Stepper:
+    """(c) The native vector env (NEXT_STEP autoreset), random actions."""
+    vec = AntGoalVectorEnv(n, layout, nthread=nthread)
+    vec.reset(seed=0)
+    actions = rng.uniform(-1, 1, (NPOOL, n, ACT_DIM)).astype(np.float32)
+    k = [0]
+
+    def step():
+        vec.step(actions[k[0] % NPOOL])
+        k[0] += 1
+    return step, n
+
+
+def sync_stepper(layout, rng, n: int = 8) -> Stepper:
+    """(d) Gymnasium's SyncVectorEnv of `n` single envs (its own NEXT_STEP autoreset)."""
+    vec = gymnasium.vector.SyncVectorEnv([partial(AntGoalEnv, layout) for _ in range(n)])
+    vec.reset(seed=0)
+    actions = rng.uniform(-1, 1, (NPOOL, n, ACT_DIM)).astype(np.float32)
+    k = [0]
+
+    def step():
+        vec.step(actions[k[0] % NPOOL])
+        k[0] += 1
+    return step, n
+
+
+def bench_layout(name: str, sizes: list[int], nthread: int, seconds: float, repeats: int) -> dict:
+    """Median env steps/s of every measurement on layout `name`, measured round-robin `repeats` times
+    so that a change in the machine's load hits all of them alike."""
+    layout, rng = load_layout(name), np.random.default_rng(0)
+    rows = {"raw": dict(what="raw mj_step loop", batch=1, threads=1, make=partial(raw_stepper, layout, rng))}
+    for n in sizes:
+        rows[f"rollout_{n}"] = dict(what="mujoco.rollout.Rollout", batch=n, threads=nthread,
+                                    make=partial(rollout_stepper, layout, rng, n, nthread))
+    for n in sizes:
+        rows[f"native_{n}"] = dict(what="AntGoalVectorEnv", batch=n, threads=nthread,
+                                   make=partial(native_stepper, layout, rng, n, nthread))
+    rows["sync_8"] = dict(what="SyncVectorEnv x AntGoalEnv", batch=8, threads=1,
+                          make=partial(sync_stepper, layout, rng))
+    steppers = {key: row.pop("make")() for key, row in rows.items()}
+    samples: dict[str, list[tuple[float, float, float]]] = {key: [] for key in rows}
+    for _ in range(repeats):
+        for key, (step, env_steps) in steppers.items():
+            samples[key].append(timed(step, env_steps, seconds))
+    for key, row in rows.items():
+        rate, cpu, main = np.median(samples[key], axis=0)
+        row.update(steps_per_s=float(rate), cpu_us_per_step=float(cpu), main_thread_cpu_us_per_step=float(main),
+                   samples=samples[key])
+    raw, sync = rows["raw"], rows["sync_8"]
+    for row in rows.values():
+        row.update(vs_raw=row["steps_per_s"] / raw["steps_per_s"], vs_sync=row["steps_per_s"] / sync["steps_per_s"])
+        # With `threads` free cores: the calling thread's work stays serial, the rest splits evenly
+        # (Amdahl). A projection from CPU costs, robust to other load; not a measurement.
+        serial = row["main_thread_cpu_us_per_step"]
+        free_us = serial + (row["cpu_us_per_step"] - serial) / row["threads"]
+        row.update(projected_vs_raw=raw["cpu_us_per_step"] / free_us,
+                   projected_vs_sync=sync["cpu_us_per_step"] / free_us)
+    return rows
+
+
+def markdown(results: dict) -> str:
+    lines = ["| layout | measurement | batch | threads | env steps/s | x raw 1-core | x SyncVectorEnv "
+             "| CPU us / env step (all threads / main) | projected on free cores: x raw, x Sync |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, rows in results.items():
+        for row in rows.values():
+            lines.append(f"| {name} | {row['what']} | {row['batch']} | {row['threads']} | {row['steps_per_s']:,.0f} "
+                         f"| {row['vs_raw']:.2f} | {row['vs_sync']:.2f} "
+                         f"| {row['cpu_us_per_step']:.0f} / {row['main_thread_cpu_us_per_step']:.0f} "
+                         f"| {row['projected_vs_raw']:.2f}, {row['projected_vs_sync']:.2f} |")
+    return "\n".join(lines)
+
+
+def targets(results: dict) -> list[str]:
+    """The issue's targets, checked on the best native size per layout."""
+    out = []
+    for name, rows in results.items():
+        best = max((r for k, r in rows.items() if k.startswith("native_")), key=lambda r: r["steps_per_s"])
+        for key, goal, label in (("vs_raw", 1.5, "the raw single-core ceiling"), ("vs_sync", 5.0, "SyncVectorEnv x8")):
+            out.append(f"{name}: native (batch {best['batch']}) = {best[key]:.2f}x {label} measured "
+                       f"(target >= {goal}x: {'met' if best[key] >= goal else 'NOT met'}); "
+                       f"projected on {best['threads']} free cores {best['projected_' + key]:.2f}x")
+    return out
+
+
+def write_json(path: Path, payload: dict) -> None:
+    """Write atomically: a reader never sees a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--layouts", nargs="+", default=["ant_maze", "ant_trap"])
+    p.add_argument("--seconds", type=float, default=1.0, help="duration of each measurement (s)")
+    p.add_argument("--repeats", type=int, default=1, help="round-robin passes; the median is reported")
+    p.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024], help="native / rollout batch sizes")
+    p.add_argument("--nthread", type=int, default=2)
+    p.add_argument("--out", type=Path, default=OUT)
+    a = p.parse_args()
+    if a.seconds <= 0 or a.repeats < 1 or a.nthread < 1 or min(a.sizes) < 1:
+        raise UserError("--seconds must be > 0 and --repeats, --nthread, --sizes >= 1")
+    for name in a.layouts:
+        load_layout(name)                    # fail on a bad name before any measurement
+    load_before = os.getloadavg()
+    t0 = time.time()
+    results = {name: bench_layout(name, a.sizes, a.nthread, a.seconds, a.repeats) for name in a.layouts}
+    table, checks = markdown(results), targets(results)
+    print(table)
+    print("\n".join(checks))
+    write_json(a.out, {
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "wall_s": round(time.time() - t0, 1),
+        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
+                    "python": platform.python_version(), "mujoco": mujoco.__version__,
+                    "gymnasium": gymnasium.__version__,
+                    "loadavg_before": load_before, "loadavg_after": os.getloadavg()},
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
+        "results": results,
+        "targets": checks,
+        "table": table,
+    })
+    print(f"wrote {a.out}")
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -1,0 +1,99 @@
+"""New mazes by re-planning only: the shipped policy, never trained on them, plans and is scored.
+
+    python bench/generalization.py                          # novel maze + 5 generated ones
+    python bench/generalization.py --num-evals 3 --sizes 2x2 2x3 3x3
+
+For each maze: cells reachable by geometry (envs.ground_truth), cells the planner mapped, the
+corrected coverage of the reachable cells, DEM and the planning time. Writes
+results/generalization.{json,md} and results/plan_<maze>.png.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import load_layout  # noqa: E402
+from envs.generate import generate_layout  # noqa: E402
+from envs.ground_truth import reachable_cells  # noqa: E402
+from policy import atomic_write  # noqa: E402
+
+
+@dataclass
+class Args:
+    ckpt: str = "results/policy.safetensors"
+    novel: tuple[str, ...] = ("ant_zigzag",)
+    """hand-designed layouts shipped in envs/layouts/"""
+    sizes: tuple[str, ...] = ("2x2", "2x3", "3x3", "3x4", "4x4")
+    """generated mazes, rooms 'RxC' (seed = index)"""
+    cell: float = 4.0
+    num_evals: int = 3
+    out: str = "results/generalization.json"
+    work: str = "runs/generalization"
+
+
+def sh(*cmd: str) -> None:
+    r = subprocess.run([sys.executable, *cmd], cwd=ROOT)
+    if r.returncode:
+        sys.exit(r.returncode)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    work = ROOT / args.work
+    work.mkdir(parents=True, exist_ok=True)
+    mazes = [(n, n) for n in args.novel]
+    for seed, size in enumerate(args.sizes):
+        r, c = (int(x) for x in size.split("x"))
+        d = generate_layout(seed, r, c, args.cell)
+        p = work / f"{d['name']}.json"
+        p.write_text(json.dumps(d, indent=1))
+        mazes.append((d["name"], str(p)))
+    rows = {}
+    for name, env in mazes:
+        layout = load_layout(env)
+        plan = work / f"plan_{name}.json"
+        t0 = time.time()
+        sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", str(plan),
+           "--journal", str(work / f"plan_{name}.journal.jsonl"))
+        plan_time = time.time() - t0
+        (ROOT / "results").mkdir(exist_ok=True)
+        (ROOT / "results" / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
+        metrics = work / f"metrics_{name}.json"
+        sh("eval_corrected.py", "--plan", str(plan), "--num-evals", str(args.num_evals), "--out", str(metrics),
+           "--figures", str(work))
+        row = json.loads(metrics.read_text())[layout.name]["GCRL + Dijkstra"]
+        p = json.loads(plan.read_text())
+        reach = reachable_cells(layout)
+        mapped = sum(c["reached"] and reach[tuple(c["index"])] for c in p["cells"])
+        rows[name] = {"cells": int(reach.size), "reachable_cells": int(reach.sum()), "mapped_reachable": int(mapped),
+                      "mapped_cells": int(p["reached_cells"]), "coverage_of_reachable": row["coverage_of_reachable"],
+                      "dem": row["dem"], "planning_time_s": plan_time, "probes": p["probes"],
+                      "episode_length": layout.episode_length, "num_evals": args.num_evals,
+                      "eval_time_s": row["wall_time_s"]}
+        print(name, rows[name], flush=True)
+    out = ROOT / args.out
+    atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps({"ckpt": args.ckpt, "mazes": rows}, indent=2)))
+    lines = ["# Generalization: new mazes by re-planning only", "",
+             f"Policy `{args.ckpt}` (trained on the open floor only); `python bench/generalization.py`. "
+             f"Corrected coverage over {args.num_evals} evaluations per cell.", "",
+             "| maze | cells | reachable | mapped (of reachable) | corrected coverage of reachable | DEM (m) | planning (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for name, r in rows.items():
+        lines.append(f"| {name} | {r['cells']} | {r['reachable_cells']} | {r['mapped_reachable']} "
+                     f"({100 * r['mapped_reachable'] / max(r['reachable_cells'], 1):.0f}%) | "
+                     f"{100 * r['coverage_of_reachable']:.1f}% | {r['dem']:.2f} | {r['planning_time_s']:.0f} |")
+    atomic_write(out.with_suffix(".md"), lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
+    print(f"-> {out}, {out.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    main()
