@@ -64,7 +64,7 @@ class Args:
     """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
     figures: str = "results"
     """folder for the heatmaps"""
-    lookahead: float = 1.0
+    lookahead: float = 2.0
     """steer toward the first waypoint farther than this (m); the success radius = plain rule"""
     batch: int = 256
     nthread: int = 2
@@ -88,9 +88,12 @@ def advance_waypoints(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: n
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    lookahead: float = 1.0, seed: int = 0, batch: int = 256, nthread: int = 2,
+                    lookahead: float = 2.0, seed: int = 0, batch: int = 256, nthread: int = 2,
                     progress: bool = True) -> dict:
-    """Run every route in `num_evals` envs. Returns objective (R, N), final_xy (R, N, 2), fell (R, N).
+    """Run every route in `num_evals` envs.
+
+    Returns objective (R, N), final_xy (R, N, 2), fell (R, N) and arrival (R, N): the first step
+    at which the torso was within the success radius of the route's last waypoint (-1: never).
 
     Waypoint rule: the goal is the first waypoint farther than `lookahead` metres from the torso
     (the last one once all are closer), so the ant steers toward a point ahead on the path instead
@@ -102,6 +105,7 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     objective = np.zeros((R, N))
     final_xy = np.zeros((R, N, 2))
     fell = np.zeros((R, N), dtype=bool)
+    arrival = np.full((R, N), -1)
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
     reach = max(lookahead, success_radius)
@@ -121,7 +125,8 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
             sims.reset(idx, goals=wps[:, 0])
             ret = np.zeros(E)
             alive = np.ones(E, dtype=bool)
-            for _ in range(T):
+            arrived = np.full(E, -1)
+            for t in range(1, T + 1):
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
@@ -130,14 +135,17 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
                 _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
                 ret[a] += info["task_reward"]
                 alive[a[term]] = False
+                first = a[info["success"] & (wp_i[a] == last[a]) & (arrived[a] < 0)]
+                arrived[first] = t
             xy = sims.xy(idx)
             for e, (r, k) in enumerate(chunk):
                 objective[r, k], final_xy[r, k], fell[r, k] = ret[e], layout.clip_to_bounds(xy[e]), not alive[e]
+                arrival[r, k] = arrived[e]
             bar.update(E)
     finally:
         bar.close()
         sims.close()
-    return {"objective": objective, "final_xy": final_xy, "fell": fell}
+    return {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival}
 
 
 def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:

@@ -40,6 +40,9 @@ class Args:
     torch_deterministic: bool = True
     resume: bool = False
     """continue runs/<run-name> from its last checkpoint (step count, optimiser, RNG)"""
+    init_from: str | None = None
+    """start a new run from this policy's weights and normaliser (a fine-tune: fresh optimiser,
+    step count and learning-rate schedule)"""
 
     # Algorithm (CleanRL's names and defaults, except where a comment says why)
     total_timesteps: int = 40_000_000
@@ -166,6 +169,11 @@ def main() -> None:
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
     global_step, start_iteration, next_eval = 0, 1, 0
+    if args.init_from and not args.resume:
+        source, _ = load_policy(args.init_from)
+        if source.hidden != agent.hidden:
+            raise UserError(f"--init-from {args.init_from} has hidden sizes {source.hidden}, not --hidden {agent.hidden}")
+        agent.load_state_dict(source.state_dict())
 
     if args.resume:
         agent, _ = load_policy(policy_path)

@@ -42,7 +42,7 @@ class Args:
     width: int = 320
     height: int = 240
     fps: int = 10
-    lookahead: float = 1.0
+    lookahead: float = 2.0
     seed: int = 0
 
 
@@ -65,7 +65,7 @@ def add_marker(scene, pos, rgba, size=0.15) -> None:
 
 def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", seconds: float = 20.0,
                  width: int = 320, height: int = 240, fps: int = 10, success_radius: float = 0.5,
-                 lookahead: float = 1.0, seed: int = 0) -> list[np.ndarray]:
+                 lookahead: float = 2.0, seed: int = 0) -> list[np.ndarray]:
     """Frames (H, W, 3) uint8 of one episode following `waypoints` (k, 2) with the policy."""
     sims = AntGoalSims(layout, 1, success_radius=success_radius)
     sims.seed([seed])

@@ -1,0 +1,52 @@
+"""Rendering a few frames, and the results page built from the committed results/."""
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import report
+from envs import load_layout
+from policy import Agent
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_render_frames_are_images():
+    import render
+    layout = load_layout("ant_trap")
+    try:
+        frames = render.render_route(Agent(), layout, np.array([[0.5, 0.25], [1.4, 0.25]]), seconds=0.5,
+                                     width=96, height=72, fps=10)
+    except Exception as e:   # no GL backend on this machine: say so rather than fail
+        pytest.skip(f"no OpenGL backend for MuJoCo here ({e})")
+    assert len(frames) >= 3
+    f = frames[-1]
+    assert f.shape == (72, 96, 3) and f.dtype == np.uint8
+    assert len(np.unique(f.reshape(-1, 3), axis=0)) > 10
+
+
+def test_render_unreached_cell_lists_reachable(tmp_path):
+    import json
+    import subprocess
+    import sys
+    plan = {"env": "tiny", "layout": load_layout("ant_trap").to_dict(), "ckpt": "x", "cells": [
+        {"index": [0, 16], "center": [0.47, 0.25], "reached": True, "dist": 0.0, "parent": None,
+         "path": [[0.47, 0.25]]},
+        {"index": [3, 3], "center": [3.3, -6.2], "reached": False, "dist": None, "parent": None, "path": []}]}
+    p = tmp_path / "plan.json"
+    p.write_text(json.dumps(plan))
+    r = subprocess.run([sys.executable, "render.py", "--plan", str(p), "--cell", "3", "3"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "was not reached" in r.stderr and "(0, 16)" in r.stderr
+
+
+def test_report_links_only_existing_files(tmp_path):
+    text, linked = report.build_page(ROOT / "results")
+    for f in linked:
+        assert f.exists(), f
+    for target in re.findall(r"\]\(([^)]+)\)", text):
+        assert (ROOT / "results" / target).exists(), target
+    # on an empty folder every item says it is not generated yet, and nothing is linked
+    empty_text, empty_links = report.build_page(tmp_path)
+    assert empty_links == [] and "Not generated yet" in empty_text
