@@ -51,8 +51,10 @@ class Args:
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
     probe_steps: int = 100
     """T: steps (0.05 s each) a probe may take"""
-    success_radius: float | None = None
-    """epsilon (m); default: the checkpoint's success radius"""
+    success_radius: float = 0.3
+    """epsilon (m). 0.3 rather than the policy's training radius 0.5: with 0.5 a cell whose centre lies
+    inside a wall still counts as reached from beside it, and plans hug walls (measured on AntTrap:
+    48% of evaluation episodes ended stuck on a wall at 0.5, 4% at 0.3)"""
     batch: int = 256
     """sims stepped together"""
     nthread: int = 2
@@ -295,8 +297,10 @@ def main() -> None:
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or args.band < 0:
         raise UserError("--probe-steps and --batch must be positive and --band non-negative")
-    agent, meta = load_policy(args.ckpt)
-    success_radius = float(args.success_radius or meta.get("success_radius", layout.success_radius))
+    agent, _ = load_policy(args.ckpt)
+    if args.success_radius <= 0:
+        raise UserError("--success-radius must be positive")
+    success_radius = float(args.success_radius)
     out = Path(args.out or f"results/plan_{layout.name}.json")
     journal = Path(args.journal or f"runs/plan_{layout.name}.journal.jsonl")
     journal.parent.mkdir(parents=True, exist_ok=True)

@@ -71,20 +71,46 @@ class Args:
     seed: int = 0
 
 
-def advance_waypoints(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray,
-                      reach: float) -> np.ndarray:
-    """Index of each env's current waypoint: past every waypoint closer than `reach` (m), never past `last`.
+def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, success_radius: float,
+                 lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Route following with a look-ahead that never cuts a corner of the path.
 
-    wps (E, K, 2) padded waypoints, wp_i (E,) current indices, last (E,) final indices, xy (E, 2).
+    wps (E, K, 2) padded waypoints, wp_i (E,) index of the next waypoint to reach, last (E,) the
+    final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
+    `success_radius`) and the index of the goal to hand the policy: the farthest waypoint within
+    `lookahead` metres such that every waypoint before it lies within `corner_tolerance` metres of
+    the straight line from the torso. On a straight stretch the ant steers at a point ahead and
+    keeps its speed; at a turn the goal stays at the corner, so the ant does not clip the wall the
+    path bends around (the planner knows no walls, only that the path's edges were walkable).
     """
-    wp_i = wp_i.copy()
     rows = np.arange(len(wp_i))
+    wp_i = wp_i.copy()
     for _ in range(wps.shape[1]):
-        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < reach)
+        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < success_radius)
         if not adv.any():
             break
         wp_i[adv] += 1
-    return wp_i
+    goal = wp_i.copy()
+    growing = np.ones(len(wp_i), dtype=bool)
+    for _ in range(wps.shape[1]):
+        cand = np.minimum(goal + 1, last)
+        end = wps[rows, cand]
+        ok = growing & (cand > goal) & (np.linalg.norm(end - xy, axis=1) <= lookahead)
+        if not ok.any():
+            break
+        seg = end - xy
+        seg_len2 = np.maximum((seg ** 2).sum(1), 1e-12)
+        for k in range(wps.shape[1]):   # every waypoint from wp_i up to cand must hug the segment
+            inside = ok & (k >= wp_i) & (k < cand)
+            if not inside.any():
+                continue
+            p = wps[:, min(k, wps.shape[1] - 1)] - xy
+            t = np.clip((p * seg).sum(1) / seg_len2, 0.0, 1.0)
+            off = np.linalg.norm(p - t[:, None] * seg, axis=1)
+            ok &= ~inside | (off <= corner_tolerance)
+        goal = np.where(ok, cand, goal)
+        growing = ok
+    return wp_i, goal
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
@@ -93,12 +119,12 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     """Run every route in `num_evals` envs.
 
     Returns objective (R, N), final_xy (R, N, 2), fell (R, N) and arrival (R, N): the first step
-    at which the torso was within the success radius of the route's last waypoint (-1: never).
+    at which the torso was within the success radius of the route's last waypoint (-1: never);
+    env_steps, the steps simulated.
 
-    Waypoint rule: the goal is the first waypoint farther than `lookahead` metres from the torso
-    (the last one once all are closer), so the ant steers toward a point ahead on the path instead
-    of stopping at each cell centre. `lookahead = success_radius` gives the plain rule (advance
-    once within the success radius).
+    Waypoints are followed with `follow_route` (a look-ahead of `lookahead` metres that does not
+    cut corners); `lookahead = success_radius` gives the plain rule (advance once within the
+    success radius, steer at the next cell centre).
     """
     R, N, T = len(routes), num_evals, layout.episode_length
     episodes = [(r, k) for r in range(R) for k in range(N)]
@@ -106,9 +132,9 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     final_xy = np.zeros((R, N, 2))
     fell = np.zeros((R, N), dtype=bool)
     arrival = np.full((R, N), -1)
+    env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
-    reach = max(lookahead, success_radius)
     bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
                dynamic_ncols=True)
     try:
@@ -130,12 +156,13 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
-                wp_i[a] = advance_waypoints(wps[a], wp_i[a], last[a], sims.xy(a), reach)
-                sims.set_goal(wps[a, wp_i[a]], a)
+                wp_i[a], goal_i = follow_route(wps[a], wp_i[a], last[a], sims.xy(a), success_radius, lookahead)
+                sims.set_goal(wps[a, goal_i], a)
                 _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
+                env_steps += len(a)
                 ret[a] += info["task_reward"]
                 alive[a[term]] = False
-                first = a[info["success"] & (wp_i[a] == last[a]) & (arrived[a] < 0)]
+                first = a[(info["distance"] < success_radius) & (goal_i == last[a]) & (arrived[a] < 0)]
                 arrived[first] = t
             xy = sims.xy(idx)
             for e, (r, k) in enumerate(chunk):
@@ -145,7 +172,7 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     finally:
         bar.close()
         sims.close()
-    return {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival}
+    return {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival, "env_steps": env_steps}
 
 
 def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:

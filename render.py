@@ -23,7 +23,7 @@ import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import advance_waypoints, load_plan  # noqa: E402
+from eval_corrected import follow_route, load_plan  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -87,12 +87,11 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
     every = max(1, round(1.0 / (fps * sims.dt)))
     wps = waypoints[None]
     wp_i, last = np.zeros(1, dtype=int), np.array([len(waypoints) - 1])
-    reach = max(lookahead, success_radius)
     frames = []
     try:
         for t in range(steps):
-            wp_i = advance_waypoints(wps, wp_i, last, sims.xy(), reach)
-            sims.set_goal(wps[0, wp_i[0]])
+            wp_i, goal_i = follow_route(wps, wp_i, last, sims.xy(), success_radius, lookahead)
+            sims.set_goal(wps[0, goal_i[0]])
             _, _, term, _, _ = sims.step(agent.act(sims.observe()))
             if t % every == 0:
                 renderer.update_scene(sims.datas[0], camera=cam)

@@ -224,7 +224,7 @@ def main() -> None:
                     "python": platform.python_version(), "mujoco": mujoco.__version__,
                     "gymnasium": gymnasium.__version__,
                     "loadavg_before": load_before, "loadavg_after": os.getloadavg()},
-        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items()},
+        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items() if k != "out"},
         "results": results,
         "targets": checks,
         "table": table,

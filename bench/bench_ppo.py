@@ -232,7 +232,7 @@ def main() -> None:
         "time_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(t_start)), "duration_s": time.time() - t_start,
         "machine": {"cpus": os.cpu_count(), "load_average_at_start": load_start, "python": platform.python_version(),
                     "torch": torch.__version__, "mujoco": mujoco.__version__},
-        "args": asdict(args), "results": res, "ratios": ratios,
+        "args": {k: v for k, v in asdict(args).items() if k != "out"}, "results": res, "ratios": ratios,
         "targets": {"ours_vs_sb3": TARGET_VS_SB3, "ours_vs_ceiling_2thread": TARGET_VS_CEILING},
         "meets_targets": {"ours_vs_sb3": ratios["ours_vs_sb3"] >= TARGET_VS_SB3,
                           "ours_vs_ceiling_2thread": ratios["ours_vs_ceiling_2thread"] >= TARGET_VS_CEILING},

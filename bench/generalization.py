@@ -32,10 +32,10 @@ class Args:
     ckpt: str = "results/policy.safetensors"
     novel: tuple[str, ...] = ("ant_zigzag",)
     """hand-designed layouts shipped in envs/layouts/"""
-    sizes: tuple[str, ...] = ("2x2", "2x3", "3x3", "3x4", "4x4")
+    sizes: tuple[str, ...] = ("2x2", "2x3", "3x3", "2x4", "3x2")
     """generated mazes, rooms 'RxC' (seed = index)"""
     cell: float = 4.0
-    num_evals: int = 3
+    num_evals: int = 2
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
 

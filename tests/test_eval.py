@@ -112,3 +112,22 @@ def test_bad_input_one_line(tiny_plan, make_args, message):
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().startswith("error:") and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
+    # an L-shaped path: east along y = 0, then north along x = 3
+    path = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [3, 1], [3, 2], [3, 3]], dtype=float)[None]
+    last = np.array([6])
+    xy = np.array([[0.1, 0.0]])
+    wp_i, goal = ec.follow_route(path, np.array([0]), last, xy, success_radius=0.3, lookahead=2.5)
+    assert wp_i[0] == 1                 # (0, 0) is within the success radius: passed
+    assert goal[0] == 2                 # farthest waypoint within 2.5 m: (2, 0); (3, 0) is 2.9 m away
+    # with a long look-ahead the corner stops it
+    _, goal = ec.follow_route(path, np.array([1]), last, xy, success_radius=0.3, lookahead=10.0)
+    assert goal[0] == 3                 # (3, 1) would cut the corner at (3, 0) by more than 0.25 m
+    # past the corner the goal runs up the second leg
+    _, goal = ec.follow_route(path, np.array([4]), last, np.array([[3.0, 0.2]]), success_radius=0.3, lookahead=10.0)
+    assert goal[0] == 6
+    # plain rule: look-ahead equal to the success radius steers at the next waypoint
+    _, goal = ec.follow_route(path, np.array([0]), last, xy, success_radius=0.3, lookahead=0.3)
+    assert goal[0] == 1

@@ -1,0 +1,55 @@
+"""Evaluator throughput: episodes/s and env steps/s of evaluate_routes against the physics ceiling.
+
+    python bench/bench_eval.py [--routes 200 --evals 2]
+
+Routes are taken from results/plan_ant_trap.json; the ceiling is measured in the same run
+(`AntGoalVectorEnv`, 256 envs, 2 threads, random actions). Writes bench/results/bench_eval.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.bench_planner import ceilings  # noqa: E402
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write, load_policy  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"))
+    ap.add_argument("--routes", type=int, default=200)
+    ap.add_argument("--evals", type=int, default=2)
+    ap.add_argument("--seconds", type=float, default=3.0)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    plan = load_plan(a.plan)
+    layout = layout_from_dict(plan["layout"])
+    agent, _ = load_policy(ROOT / plan["ckpt"])
+    routes = routes_from_plan(plan)[: a.routes]
+    ceil = ceilings(layout, a.seconds)
+    t0 = time.perf_counter()
+    res = evaluate_routes(agent, layout, routes, a.evals, success_radius=plan["success_radius"], progress=False)
+    wall = time.perf_counter() - t0
+    episodes = len(routes) * a.evals
+    rate = res["env_steps"] / wall
+    out = {"layout": layout.name, "episodes": episodes, "wall_s": wall, "episodes_per_s": episodes / wall,
+           "env_steps": res["env_steps"], "env_steps_per_s": rate, **ceil,
+           "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
+    print(json.dumps(out, indent=2))
+    atomic_write(ROOT / "bench" / "results" / "bench_eval.json",
+                 lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,68 @@
+"""Planner throughput: full-map wall time, probes/s and env steps/s against the physics ceiling.
+
+    python bench/bench_planner.py [--layouts ant_trap ant_maze]
+
+In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
+bench_env.py), then a full frontier-mode plan with the shipped policy. Writes
+bench/results/bench_planner.json.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.bench_env import native_stepper, raw_stepper, timed  # noqa: E402
+import dijkstra_planner as dp  # noqa: E402
+from envs import AntGoalSims, load_layout  # noqa: E402
+from policy import atomic_write, load_policy  # noqa: E402
+
+
+def ceilings(layout, seconds: float) -> dict:
+    rng = np.random.default_rng(0)
+    return {"raw_1thread": timed(*raw_stepper(layout, rng), seconds)[0],
+            "vector_env_2threads": timed(*native_stepper(layout, rng, 256, 2), seconds)[0]}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--layouts", nargs="+", default=["ant_trap", "ant_maze"])
+    ap.add_argument("--ckpt", default=str(ROOT / "results" / "policy.safetensors"))
+    ap.add_argument("--seconds", type=float, default=3.0)
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    agent, _ = load_policy(a.ckpt)
+    out = {}
+    for name in a.layouts:
+        layout = load_layout(name)
+        ceil = ceilings(layout, a.seconds)
+        sims = AntGoalSims(layout, 1)
+        sims.seed([0])
+        sims.reset()
+        runner = dp.ProbeRunner(agent, layout, 100, 0.3, 256, 2)
+        t0 = time.perf_counter()
+        res = dp.plan(layout, runner, sims.get_state()[0], margin=2, progress=False)
+        wall = time.perf_counter() - t0
+        runner.close()
+        rate = runner.env_steps / wall
+        out[name] = {"wall_s": wall, "probes": res["probes"], "probes_per_s": res["probes"] / wall,
+                     "env_steps": runner.env_steps, "env_steps_per_s": rate,
+                     "reached": int(np.isfinite(dp.archive_view(res, layout)[0]).sum()), **ceil,
+                     "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
+        r = out[name]
+        print(f"| {name} | {wall:.1f} s | {r['probes']} | {r['probes_per_s']:.0f} | {rate:,.0f} | "
+              f"{ceil['vector_env_2threads']:,.0f} | {r['fraction_of_ceiling']:.2f} |", flush=True)
+    atomic_write(ROOT / "bench" / "results" / "bench_planner.json",
+                 lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+
+
+if __name__ == "__main__":
+    main()
