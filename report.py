@@ -81,7 +81,8 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
     item("New mazes by re-planning only",
          "The same policy, never trained on these mazes, mapped by the planner alone; coverage relative to the\n"
          "cells reachable by geometry.",
-         "python bench/generalization.py", [results / "generalization.png"],
+         "python bench/generalization.py",
+         [p for p in sorted(results.glob("plan_*.png")) if p.stem not in {f"plan_{e}" for e in ENVS}],
          gen.read_text().split("\n", 1)[-1].strip() if gen.exists() else "")
     if gen.exists():
         linked.append(gen)

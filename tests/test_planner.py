@@ -156,7 +156,7 @@ def test_margin_lets_plans_leave_the_bounds():
 
 
 def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
-    """The real policy and the real batched probes, on AntTrap's walls with an 8 x 4 grid."""
+    """The real policy and the real batched probes, on AntTrap's walls with an 8 x 8 grid of 1 m cells."""
     from pathlib import Path
 
     from envs import AntGoalSims, load_layout
@@ -164,16 +164,17 @@ def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
     ckpt = Path(__file__).resolve().parents[1] / "results" / "policy.safetensors"
     agent, _ = load_policy(ckpt)
     d = load_layout("ant_trap").to_dict()
-    d.update(bounds={"low": [0, -4], "high": [8, 4]}, resolution=[8, 4])
+    d.update(bounds={"low": [0, -4], "high": [8, 4]}, resolution=[8, 8])
     layout = layout_from_dict(d)
     sims = AntGoalSims(layout, 1)
     sims.seed([0])
     sims.reset()
     runner = dp.ProbeRunner(agent, layout, 100, 0.3, 64, 2)
-    res = dp.plan(layout, runner, sims.get_state()[0], margin=1, progress=False)
+    res = dp.plan(layout, runner, sims.get_state()[0], margin=2, progress=False)
     runner.close()
     dist, _ = dp.archive_view(res, layout)
-    assert np.isfinite(dist).sum() >= 12        # out of the U and around it
+    assert np.isfinite(dist).sum() >= 30        # out of the U through x < 0 and around it
+    assert np.isfinite(dist[7]).all()           # every cell of the column behind the closed end
     assert runner.env_steps > 0 and res["probes"] > 30
     cells = dp.plan_to_json(layout, res)
     dp.plot_plan(layout, cells, tmp_path / "p.png", "test")
