@@ -51,7 +51,6 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import envs  # noqa: E402  (registers AntOpen-v0)
 import ppo_goal  # noqa: E402
 from envs import AntGoalVectorEnv, load_layout  # noqa: E402
 from envs.model import FRAME_SKIP, build_model  # noqa: E402
@@ -219,7 +218,7 @@ def main() -> None:
         (f"stable-baselines3 PPO end to end, {default_threads} torch threads (default)",
          res["sb3_torch_default_threads"]["steps_per_second"]),
     ]
-    print(f"\n| what | env steps/s | ppo_goal.py / this |\n|---|---:|---:|")
+    print("\n| what | env steps/s | ppo_goal.py / this |\n|---|---:|---:|")
     for name, v in rows:
         print(f"| {name} | {v:,.0f} | {o / v:.2f} |")
     print(f"\nours / best sb3 = {ratios['ours_vs_sb3']:.1f}x (target >= {TARGET_VS_SB3:g}x); "
