@@ -45,7 +45,8 @@ class Args:
     step count and learning-rate schedule)"""
 
     # Algorithm (CleanRL's names and defaults, except where a comment says why)
-    total_timesteps: int = 40_000_000
+    total_timesteps: int = 30_000_000
+    """the shipped policy's budget: 30M steps, 40 min on 2 cores"""
     learning_rate: float = 3e-4
     anneal_lr: bool = True
     num_envs: int = 128
