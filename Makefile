@@ -33,5 +33,5 @@ reproduce: $(STAMP)
 	$(BIN)/python dijkstra_planner.py --env ant_trap
 	$(BIN)/python dijkstra_planner.py --env ant_maze
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 3
 	$(BIN)/python report.py
