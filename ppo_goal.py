@@ -188,13 +188,11 @@ def main() -> None:
         np.random.seed(int(state["np_seed"]))
         print(f"resuming {run_dir} at step {global_step:,} (iteration {start_iteration})")
 
-    def meta() -> dict:
-        return {"env": layout.name, "goal_radius": args.goal_radius, "success_radius": args.success_radius,
-                "global_step": global_step, "reward_config": args.reward.to_dict(),
-                "args": json.loads(json.dumps(asdict(args), default=str))}
-
     def save_checkpoint(iteration: int, global_step: int) -> None:
-        save_policy(policy_path, agent, {**meta(), "global_step": global_step})
+        save_policy(policy_path, agent, {
+            "env": layout.name, "goal_radius": args.goal_radius, "success_radius": args.success_radius,
+            "global_step": global_step, "reward_config": args.reward.to_dict(),
+            "args": json.loads(json.dumps(asdict(args), default=str))})
         state = {"optimizer": optimizer.state_dict(), "reward_norm": reward_norm.state(),
                  "torch_rng": torch.get_rng_state(), "global_step": global_step, "iteration": iteration,
                  "next_eval": next_eval, "np_seed": int(np.random.randint(2**31))}

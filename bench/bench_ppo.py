@@ -52,7 +52,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import ppo_goal  # noqa: E402
-from envs import AntGoalVectorEnv, load_layout  # noqa: E402
+from bench.bench_env import native_stepper, timed  # noqa: E402
+from envs import load_layout  # noqa: E402
 from envs.model import FRAME_SKIP, build_model  # noqa: E402
 from mcap_log import read_messages  # noqa: E402
 
@@ -102,19 +103,7 @@ def raw_physics(seconds: float, nthread: int) -> float:
 
 def vector_env_random(seconds: float, num_envs: int, nthread: int) -> float:
     """Env steps/s of `AntGoalVectorEnv` (NEXT_STEP autoreset, rewards, observations) with random actions."""
-    env = AntGoalVectorEnv(num_envs, "ant_open", nthread=nthread)
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (16, num_envs, 8))
-    for a in actions[:4]:               # warm-up: thread pool start, first allocations
-        env.step(a)
-    steps, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for a in actions:
-            env.step(a)
-        steps += len(actions) * num_envs
-    rate = steps / (time.perf_counter() - t0)
-    env.close()
-    return rate
+    return timed(*native_stepper(load_layout("ant_open"), np.random.default_rng(0), num_envs, nthread), seconds)[0]
 
 
 def ours(iterations: int, num_envs: int, nthread: int) -> dict:
