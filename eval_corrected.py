@@ -10,8 +10,12 @@ descriptor = final torso xy clipped to the bounds. Per cell the N results are ag
 default, as the paper's authors do; median as QDax does) and inserted into a fresh pyribs
 GridArchive, so that routes landing in the same cell compete (README, "Corrected metrics").
 
-The unit evaluated is a `Route` (a target cell and its waypoints): an archive of independent
-policies can be scored by the same `evaluate_routes` later.
+    python eval_corrected.py --archive runs/map_elites_ant_trap_0/archive.safetensors   # a baseline
+
+`evaluate_units` runs "ways to reach a cell" through a controller: a `RouteController` (a planned
+route followed by the goal-conditioned policy) or, for the MAP-Elites baselines, an
+`EliteController` (baselines/elites.py: each elite runs its own policy). Both go through the same
+episodes, seeds, objective, descriptor and archive code.
 """
 from __future__ import annotations
 
@@ -53,6 +57,9 @@ class Route:
 class Args:
     plan: str = "results/plan_ant_trap.json"
     """plan JSON written by dijkstra_planner.py"""
+    archive: str | None = None
+    """instead of a plan: a baseline's archive.safetensors (baselines/map_elites.py, pga_me.py);
+    every elite is re-evaluated, its target the centre of the cell it was stored in"""
     ckpt: str | None = None
     """policy checkpoint; default: the one recorded in the plan"""
     env: str | None = None
@@ -113,25 +120,44 @@ def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.nda
     return wp_i, goal
 
 
-def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    lookahead: float = 2.0, seed: int = 0, batch: int = 256, nthread: int = 2,
-                    progress: bool = True) -> dict:
-    """Run every route in `num_evals` envs.
+class RouteController:
+    """Drives evaluation episodes along planned routes with the goal-conditioned policy: episode e
+    follows route `unit[e]` with `follow_route` (a look-ahead that does not cut corners)."""
 
-    Returns objective (R, N), final_xy (R, N, 2), fell (R, N) and arrival (R, N): the first step
-    at which the torso was within the success radius of the route's last waypoint (-1: never);
-    env_steps, the steps simulated.
+    def __init__(self, agent, routes: list[Route], success_radius: float, lookahead: float):
+        self.agent, self.routes, self.success_radius, self.lookahead = agent, routes, success_radius, lookahead
 
-    Waypoints are followed with `follow_route` (a look-ahead of `lookahead` metres that does not
-    cut corners); `lookahead = success_radius` gives the plain rule (advance once within the
-    success radius, steer at the next cell centre).
+    def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
+        kmax = max(len(self.routes[u].waypoints) for u in units)
+        self.wps = np.stack([np.concatenate([w, np.repeat(w[-1:], kmax - len(w), 0)])
+                             for w in (self.routes[u].waypoints for u in units)])
+        self.last = np.array([len(self.routes[u].waypoints) - 1 for u in units])
+        self.wp_i = np.zeros(len(units), dtype=int)
+
+    def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
+        self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], sims.xy(a),
+                                            self.success_radius, self.lookahead)
+        sims.set_goal(self.wps[a, goal_i], a)
+        return self.agent.act(sims.observe(a))
+
+
+def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
+                   seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
+    """Run each of U ways to reach a cell (targets (U, 2): the cell's point, m) in `num_evals` envs.
+
+    `controller.begin(sims, units)` is told which unit runs in each env of a batch after the reset;
+    `controller.act(sims, a)` returns the actions (n, 8) of the live envs `a`. Env k starts with the
+    same reset noise for every unit. Returns objective (U, N), final_xy (U, N, 2), fell (U, N),
+    arrival (U, N): the first step with the torso within the success radius of the target (-1:
+    never); env_steps, the steps simulated.
     """
-    R, N, T = len(routes), num_evals, layout.episode_length
-    episodes = [(r, k) for r in range(R) for k in range(N)]
-    objective = np.zeros((R, N))
-    final_xy = np.zeros((R, N, 2))
-    fell = np.zeros((R, N), dtype=bool)
-    arrival = np.full((R, N), -1)
+    targets = np.asarray(targets, dtype=float).reshape(-1, 2)
+    U, N, T = len(targets), num_evals, layout.episode_length
+    episodes = [(u, k) for u in range(U) for k in range(N)]
+    objective = np.zeros((U, N))
+    final_xy = np.zeros((U, N, 2))
+    fell = np.zeros((U, N), dtype=bool)
+    arrival = np.full((U, N), -1)
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
@@ -140,43 +166,50 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     try:
         for lo in range(0, len(episodes), sims.num):
             chunk = episodes[lo:lo + sims.num]
-            E = len(chunk)
-            idx = np.arange(E)
-            sims.seed([seed * 1_000_003 + k for _, k in chunk], idx)   # env k has the same noise on every route
-            kmax = max(len(routes[r].waypoints) for r, _ in chunk)
-            wps = np.stack([np.concatenate([routes[r].waypoints, np.repeat(routes[r].waypoints[-1:],
-                                            kmax - len(routes[r].waypoints), 0)]) for r, _ in chunk])
-            last = np.array([len(routes[r].waypoints) - 1 for r, _ in chunk])
-            wp_i = np.zeros(E, dtype=int)
-            sims.reset(idx, goals=wps[:, 0])
-            ret = np.zeros(E)
-            alive = np.ones(E, dtype=bool)
-            arrived = np.full(E, -1)
+            idx = np.arange(len(chunk))
+            units = np.array([u for u, _ in chunk])
+            sims.seed([seed * 1_000_003 + k for _, k in chunk], idx)
+            sims.reset(idx, goals=targets[units])
+            controller.begin(sims, units)
+            ret = np.zeros(len(chunk))
+            alive = np.ones(len(chunk), dtype=bool)
+            arrived = np.full(len(chunk), -1)
             for t in range(1, T + 1):
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
-                wp_i[a], goal_i = follow_route(wps[a], wp_i[a], last[a], sims.xy(a), success_radius, lookahead)
-                sims.set_goal(wps[a, goal_i], a)
-                _, _, term, _, info = sims.step(agent.act(sims.observe(a)), a)
+                _, _, term, _, info = sims.step(controller.act(sims, a), a)
                 env_steps += len(a)
                 ret[a] += info["task_reward"]
                 alive[a[term]] = False
-                first = a[(info["distance"] < success_radius) & (goal_i == last[a]) & (arrived[a] < 0)]
+                near = np.linalg.norm(info["xy"] - targets[units[a]], axis=1) < success_radius
+                first = a[near & (arrived[a] < 0)]
                 arrived[first] = t
-            xy = sims.xy(idx)
-            for e, (r, k) in enumerate(chunk):
-                objective[r, k], final_xy[r, k], fell[r, k] = ret[e], layout.clip_to_bounds(xy[e]), not alive[e]
-                arrival[r, k] = arrived[e]
-            bar.update(E)
+            xy = layout.clip_to_bounds(sims.xy(idx))
+            for e, (u, k) in enumerate(chunk):
+                objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
+            bar.update(len(chunk))
     finally:
         bar.close()
         sims.close()
     return {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival, "env_steps": env_steps}
 
 
-def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
-    """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny)."""
+def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
+                    lookahead: float = 2.0, seed: int = 0, batch: int = 256, nthread: int = 2,
+                    progress: bool = True) -> dict:
+    """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
+    `lookahead = success_radius` gives the plain rule (steer at the next cell centre)."""
+    targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
+    return evaluate_units(RouteController(agent, routes, success_radius, lookahead), layout, targets, num_evals,
+                          success_radius=success_radius, seed=seed, batch=batch, nthread=nthread, progress=progress)
+
+
+def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
+                      aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
+    """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny).
+
+    cells[u] is the cell unit u set out to reach (its centre is the DEM's target)."""
     from ribs.archives import GridArchive
     agg = np.mean if aggregate == "mean" else np.median
     offset = layout.reward_offset * layout.episode_length
@@ -184,13 +217,13 @@ def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate:
                           ranges=list(zip(layout.low, layout.high)), qd_score_offset=-offset)
     obj = agg(res["objective"], axis=1)
     meas = agg(res["final_xy"], axis=1)
-    if len(routes):
-        archive.add(solution=np.arange(len(routes))[:, None], objective=obj, measures=meas)
-    centers = np.array([layout.cell_center(r.cell) for r in routes]).reshape(-1, 2)
-    err = np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2).mean(axis=1) if len(routes) else np.zeros(0)
+    if len(cells):
+        archive.add(solution=np.arange(len(cells))[:, None], objective=obj, measures=meas)
+    centers = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
+    err = np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2).mean(axis=1) if len(cells) else np.zeros(0)
     dem_grid = np.full(layout.resolution, np.nan)
-    for r, e in zip(routes, err):
-        dem_grid[r.cell] = e
+    for c, e in zip(cells, err):
+        dem_grid[tuple(c)] = e
     stats = archive.stats
     reachable = reachable_cells(layout)
     filled = np.zeros(layout.resolution, dtype=bool)
@@ -202,8 +235,8 @@ def corrected_metrics(layout: Layout, routes: list[Route], res: dict, aggregate:
         "best": float(stats.obj_max + offset) if stats.num_elites else None,
         "dem": float(err.mean()) if len(err) else None,
         "filled_cells": int(stats.num_elites),
-        "evaluated_cells": len(routes),
-        "fall_rate": float(res["fell"].mean()) if len(routes) else 0.0,
+        "evaluated_cells": len(cells),
+        "fall_rate": float(res["fell"].mean()) if len(cells) else 0.0,
         # judged against the geometry (the planner never saw it): filled cells among the reachable ones
         "reachable_cells": int(reachable.sum()),
         "coverage_of_reachable": float((filled & reachable).sum() / max(reachable.sum(), 1)),
@@ -243,7 +276,7 @@ def write_table(metrics_json: dict, path: Path) -> None:
                 "-" if m["best"] is None else f"{m['best']:.0f}", "-" if m["dem"] is None else f"{m['dem']:.2f}"]
 
     lines = []
-    methods = sorted({m for env in cols for m in metrics_json.get(env, {})})
+    methods = sorted({m for env in cols for m in metrics_json.get(env, {})}, key=lambda m: (m != METHOD, m))
     for method in methods:
         cells = sum((ours(metrics_json.get(env, {}).get(method)) for env in cols), [])
         lines.append(f"| {method} (ours, MuJoCo) | " + " | ".join(cells) + " |")
@@ -256,9 +289,12 @@ def write_table(metrics_json: dict, path: Path) -> None:
     notes = []
     for env in cols:
         for method, m in metrics_json.get(env, {}).items():
+            source = (f"archive `{m['archive']}` ({m['train_env_steps']:,} env steps, "
+                      f"{m['train_wall_time_s'] / 60:.0f} min of search)" if "archive" in m
+                      else f"plan `{m['plan']}`, checkpoint `{m['ckpt']}`")
             notes.append(f"- {env}, {method}: {m['num_evals']} evaluations per cell ({m['aggregate']}), "
                          f"{m['evaluated_cells']} cells evaluated, episode length {m['episode_length']}, "
-                         f"plan `{m['plan']}`, checkpoint `{m['ckpt']}`, {m['wall_time_s']:.0f} s.")
+                         f"{source}, {m['wall_time_s']:.0f} s.")
     text = ("# Corrected QD metrics\n\nQD-score = sum over filled cells of (objective + reward_offset x episode "
             "length); coverage = filled / all cells; best on the same offset scale; DEM = mean distance (m) "
             "between the final xy and the target cell's centre. Written by `eval_corrected.py`.\n\n"
@@ -294,34 +330,56 @@ def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, t
     return paths
 
 
+def plan_units(args: Args):
+    """(method, layout, controller, cells, targets, source) of a dijkstra_planner.py plan."""
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
+    ckpt = args.ckpt or plan["ckpt"]
+    agent, meta = load_policy(ckpt)
+    success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
+    routes = routes_from_plan(plan)
+    targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
+    return (METHOD, layout, RouteController(agent, routes, success_radius, args.lookahead), [r.cell for r in routes],
+            targets, success_radius, {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead})
+
+
+def archive_units(args: Args):
+    """The same for a baseline's archive: every elite is one unit, its target the centre of its cell."""
+    from baselines.elites import EliteController, archive_policies, load_archive
+    tensors, meta = load_archive(args.archive)
+    layout = layout_from_dict(meta["layout"], f"archive {args.archive}")
+    cells = [tuple(int(v) for v in c) for c in tensors["cells"]]
+    targets = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
+    controller = EliteController(archive_policies(meta), tensors["solutions"])
+    return (meta["method"], layout, controller, cells, targets, layout.success_radius,
+            {"archive": args.archive, "train_env_steps": meta["env_steps"], "train_wall_time_s": meta["wall_time_s"],
+             "train_iterations": meta["iteration"]})
+
+
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_evals < 1:
         raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
+    method, layout, controller, cells, targets, success_radius, source = (
+        archive_units(args) if args.archive else plan_units(args))
     if args.env is not None and load_layout(args.env) != layout:
-        raise UserError(f"plan '{args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
-    ckpt = args.ckpt or plan["ckpt"]
-    agent, meta = load_policy(ckpt)
-    success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
-    routes = routes_from_plan(plan)
+        raise UserError(f"'{args.archive or args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
     t0 = time.time()
-    res = evaluate_routes(agent, layout, routes, args.num_evals, success_radius=success_radius,
-                          lookahead=args.lookahead, seed=args.seed,
-                          batch=args.batch, nthread=args.nthread)
+    res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
+                         seed=args.seed, batch=args.batch, nthread=args.nthread)
     wall = time.time() - t0
-    metrics, archive, dem_grid = corrected_metrics(layout, routes, res, args.aggregate)
-    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate, "lookahead": args.lookahead,
-           "episode_length": layout.episode_length, "plan": args.plan, "ckpt": ckpt, "wall_time_s": wall}
+    metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
+    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate,
+           "episode_length": layout.episode_length, **source, "wall_time_s": wall}
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
-    table.setdefault(layout.name, {})[METHOD] = row
+    table.setdefault(layout.name, {})[method] = row
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
-    figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), layout.name)
-    print(json.dumps({layout.name: {METHOD: row}}, indent=2))
+    tag = layout.name if method == METHOD else f"{layout.name}_{method.lower().replace('-', '_')}"
+    figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
+    print(json.dumps({layout.name: {method: row}}, indent=2))
     print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, figs)))
 
 

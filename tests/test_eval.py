@@ -23,7 +23,7 @@ def test_metrics_on_known_results():
     final_xy = np.stack([np.stack([c0, c0 + 0.1]), np.stack([c0, c0]), np.stack([c2, c2])])
     objective = np.array([[100.0, 200.0], [50.0, 50.0], [-10.0, 10.0]])
     res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool)}
-    m, archive, dem_grid = ec.corrected_metrics(layout, routes, res, "mean")
+    m, archive, dem_grid = ec.corrected_metrics(layout, [r.cell for r in routes], res, "mean")
     offset = 3.38 * 250
     assert m["filled_cells"] == 2
     assert m["coverage"] == pytest.approx(2 / 1024)
@@ -32,7 +32,7 @@ def test_metrics_on_known_results():
     expected_dem = np.mean([np.mean([0.0, np.sqrt(0.02)]), np.linalg.norm(c0 - c1), 0.0])
     assert m["dem"] == pytest.approx(expected_dem)
     assert dem_grid[1, 16] == pytest.approx(np.linalg.norm(c0 - c1))
-    m_med, _, _ = ec.corrected_metrics(layout, routes, {**res, "objective": np.array(
+    m_med, _, _ = ec.corrected_metrics(layout, [r.cell for r in routes], {**res, "objective": np.array(
         [[100.0, 200.0, 0.0], [50, 50, 50], [-10, 10, 500]])[:, :2]}, "median")
     assert m_med["filled_cells"] == 2
 
@@ -54,9 +54,14 @@ def test_evaluate_routes_runs_full_episodes():
 def test_table_lists_ours_beside_paper(tmp_path):
     row = {"qd_score": 4.0e5, "coverage": 0.5, "best": 1000.0, "dem": 0.3, "num_evals": 50, "aggregate": "mean",
            "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
-    ec.write_table({"ant_trap": {ec.METHOD: row}}, tmp_path / "t.md")
+    baseline = {**row, "coverage": 0.25, "archive": "a.safetensors", "train_env_steps": 10_000_000,
+                "train_wall_time_s": 600.0}
+    ec.write_table({"ant_trap": {"MAP-Elites": baseline, ec.METHOD: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
-    assert "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |" in text
+    ours = "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |"
+    me = "| MAP-Elites (ours, MuJoCo) | 4.00 | 25.00% | 1000 | 0.30 | - | - | - | - |"
+    assert ours in text and me in text and text.index(ours) < text.index(me)   # our method first
+    assert "archive `a.safetensors` (10,000,000 env steps, 10 min of search)" in text
     assert "| GCRL + Dijkstra (paper, Brax) | 4.48 | 42.93% | 1090 | 0.39 | 29.11 | 54.33% | 12034 | 0.52 |" in text
 
 

@@ -1,0 +1,323 @@
+"""What the MAP-Elites-family baselines share: their policies, their rollouts and their archive on disk.
+
+- `MLPPolicies`: P small deterministic MLPs (128-128 tanh, as in DCG-ME's configs) stored as flat
+  parameter vectors (P, D) and run with one batched matrix product per layer for all P at once.
+- `policy_observation`: QDax's observation for these tasks, without contact forces: the torso xy
+  normalised to [-1, 1] by the archive bounds (2), then qpos[2:] (13) and qvel (14): 29-d. The
+  installed QDax also appends 6 x bodies contact forces; we leave them out, as the goal-conditioned
+  policy does (envs/ant_goal.py).
+- `evaluate_policies`: one episode per policy in `AntGoalSims` (fitness = sum of the task reward,
+  descriptor = final torso xy clipped to the bounds), optionally returning the transitions.
+- `QDRun`: the run folder of a baseline (archive, iteration count, MCAP log, checkpoint, resume).
+- `save_archive` / `load_archive`: the archive as safetensors (weights only, no pickle).
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
+from tqdm import tqdm
+
+from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout
+from mcap_log import McapLogger
+from policy import atomic_write
+
+ARCHIVE_FORMAT = "qd-archive-v1"
+POLICY_OBS_DIM = 29
+
+
+class MLPPolicies:
+    """Layout of a flat parameter vector for an MLP obs_dim -> hidden... -> act_dim (tanh everywhere).
+
+    A vector holds, layer by layer, the weight (in, out) row-major and then the bias (out,).
+    """
+
+    def __init__(self, obs_dim: int = POLICY_OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (128, 128)):
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        sizes = [obs_dim, *self.hidden, act_dim]
+        self.layers = list(zip(sizes[:-1], sizes[1:]))
+        self.dim = sum(i * o + o for i, o in self.layers)
+
+    def init(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """n fresh parameter vectors (n, D): LeCun-uniform weights, zero biases (QDax's MLP init)."""
+        out = np.zeros((n, self.dim), dtype=np.float32)
+        off = 0
+        for i, o in self.layers:
+            lim = np.sqrt(3.0 / i)
+            out[:, off:off + i * o] = rng.uniform(-lim, lim, (n, i * o))
+            off += i * o + o
+        return out
+
+    def forward(self, params: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """Actions (P, B, act_dim) in [-1, 1] of P policies (P, D) on their own observations (P, B, obs_dim).
+
+        Differentiable in `params` (PGA-ME's policy-gradient variation trains P policies at once).
+        """
+        h, off = obs, 0
+        for i, o in self.layers:
+            w = params[:, off:off + i * o].reshape(-1, i, o)
+            b = params[:, off + i * o:off + i * o + o]
+            h = torch.tanh(torch.baddbmm(b[:, None, :], h, w))
+            off += i * o + o
+        return h
+
+    def act(self, params: torch.Tensor, obs: np.ndarray) -> np.ndarray:
+        """One action (E, act_dim) for each of E envs, env e run by policy `params[e]` (E, D)."""
+        with torch.no_grad():
+            a = self.forward(params, torch.as_tensor(obs, dtype=params.dtype)[:, None, :])
+        return a[:, 0].double().numpy()
+
+
+def policy_observation(sims: AntGoalSims, idx) -> np.ndarray:
+    """(n, 29): torso xy scaled to [-1, 1] over the archive bounds, qpos[2:], qvel."""
+    qpos, qvel = sims.qpos(idx), sims.qvel(idx)
+    low, high = np.asarray(sims.layout.low), np.asarray(sims.layout.high)
+    xy = 2.0 * (qpos[:, :2] - low) / (high - low) - 1.0
+    return np.concatenate([xy, qpos[:, 2:], qvel], axis=1)
+
+
+def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarray, seeds,
+                      transitions: bool = False) -> dict:
+    """One episode per policy, policy p in sim p (len(params) <= sims.num), all stepped together.
+
+    Returns fitness (P,) = sum of the task reward until the episode ends (a fall ends it),
+    descriptor (P, 2) = final torso xy clipped to the bounds, env_steps; with `transitions`, also
+    obs, action, reward, next_obs (n, ...) and terminated (n,) of every step taken.
+    """
+    P = len(params)
+    if P > sims.num:
+        raise ValueError(f"{P} policies but only {sims.num} sims")
+    idx = np.arange(P)
+    sims.seed(list(seeds), idx)
+    sims.reset(idx)
+    weights = torch.as_tensor(np.asarray(params, dtype=np.float32))
+    fitness = np.zeros(P)
+    alive = np.ones(P, dtype=bool)
+    env_steps = 0
+    buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
+    obs = policy_observation(sims, idx)
+    for _ in range(sims.max_episode_steps):
+        a = np.flatnonzero(alive)
+        if not len(a):
+            break
+        action = policies.act(weights[a], obs[a])
+        _, _, term, _, info = sims.step(action, a)
+        next_obs = policy_observation(sims, a)
+        fitness[a] += info["task_reward"]
+        env_steps += len(a)
+        if transitions:
+            for k, v in zip(buf, (obs[a], action, info["task_reward"], next_obs, term)):
+                buf[k].append(v)
+        obs[a] = next_obs
+        alive[a[term]] = False
+    out = {"fitness": fitness, "descriptor": sims.layout.clip_to_bounds(sims.xy(idx)), "env_steps": env_steps}
+    if transitions:
+        out.update({k: np.concatenate(v) for k, v in buf.items()})
+    return out
+
+
+# --- the archive on disk ---------------------------------------------------------------------------
+
+def save_archive(path: str | Path, archive, meta: dict) -> None:
+    """The elites of a pyribs GridArchive (solutions, objectives, measures, cells) + `meta`, atomically."""
+    d = archive.data()
+    cells = archive.int_to_grid_index(d["index"]) if len(d["index"]) else np.zeros((0, 2), dtype=np.int64)
+    tensors = {"solutions": torch.as_tensor(np.asarray(d["solution"], dtype=np.float32)),
+               "objectives": torch.as_tensor(np.asarray(d["objective"], dtype=np.float64)),
+               "measures": torch.as_tensor(np.asarray(d["measures"], dtype=np.float64)),
+               "cells": torch.as_tensor(np.asarray(cells, dtype=np.int64))}
+    meta = {"format": ARCHIVE_FORMAT, **meta}
+    atomic_write(Path(path), lambda tmp: save_file({k: v.contiguous() for k, v in tensors.items()}, tmp,
+                                                   metadata={"qd": json.dumps(meta)}))
+
+
+def load_archive(path: str | Path) -> tuple[dict, dict]:
+    """(tensors as numpy, meta) of a saved archive; a clear UserError for anything else."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"archive '{path}' does not exist (make one with `python baselines/map_elites.py` "
+                        "or `python baselines/pga_me.py`)")
+    try:
+        with safe_open(str(p), framework="numpy") as f:
+            raw = (f.metadata() or {}).get("qd")
+            tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except (SafetensorError, OSError, ValueError) as e:
+        raise UserError(f"archive '{path}' is corrupt or not a safetensors file ({e})") from None
+    try:
+        meta = json.loads(raw) if raw else None
+    except json.JSONDecodeError:
+        meta = None
+    if not meta or meta.get("format") != ARCHIVE_FORMAT or not {"solutions", "objectives", "measures", "cells"} <= set(tensors):
+        raise UserError(f"archive '{path}' is not a baseline archive (written by baselines/map_elites.py or pga_me.py)")
+    return tensors, meta
+
+
+def archive_policies(meta: dict) -> MLPPolicies:
+    return MLPPolicies(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]))
+
+
+class EliteController:
+    """Drives evaluation episodes with archive elites: episode e is run by elite `unit[e]`."""
+
+    def __init__(self, policies: MLPPolicies, solutions: np.ndarray):
+        self.policies, self.solutions = policies, torch.as_tensor(np.asarray(solutions, dtype=np.float32))
+
+    def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
+        self.weights = self.solutions[torch.as_tensor(units)]
+
+    def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
+        return self.policies.act(self.weights[torch.as_tensor(a)], policy_observation(sims, a))
+
+
+# --- a run: archive, checkpoint, resume, log -------------------------------------------------------
+
+@dataclass
+class QDArgs:
+    """Arguments every baseline takes."""
+    env: str = "ant_trap"
+    """layout: ant_trap, ant_maze or a layout .json/.txt path"""
+    run_name: str | None = None
+    """folder under runs_dir; default <method>_<env>_<seed>"""
+    runs_dir: str = "runs"
+    seed: int = 0
+    resume: bool = False
+    """continue runs/<run-name> from its last checkpoint"""
+    total_env_steps: int = 10_000_000
+    """evaluation budget in env steps (AntTrap: 250 per episode, AntMaze: 3000)"""
+    batch_size: int = 256
+    """offspring evaluated per iteration, together in the vector env"""
+    iso_sigma: float = 0.005
+    line_sigma: float = 0.05
+    hidden: tuple[int, ...] = (128, 128)
+    init_batch: int = 256
+    """random policies evaluated first"""
+    nthread: int = 2
+    torch_threads: int = 1
+    checkpoint_every: int = 10
+    """iterations between checkpoints (archive + trainer state)"""
+
+
+class QDRun:
+    """The run folder runs/<name>/ of a baseline: archive.safetensors (the elites, weights only),
+    state.pt (iteration, env steps, RNG states, method extras; loaded with weights_only=True) and
+    metrics.mcap. `resume` rebuilds the archive from its elites and continues the iteration count.
+    """
+
+    def __init__(self, method: str, args: QDArgs, emitter_batch: int | None = None):
+        from ribs.archives import GridArchive
+        from ribs.emitters import IsoLineEmitter
+        for name in ("total_env_steps", "batch_size", "init_batch", "nthread", "checkpoint_every"):
+            if getattr(args, name) < 1:
+                raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+        self.method, self.args = method, args
+        self.layout: Layout = load_layout(args.env)
+        tag = method.lower().replace("-", "_").replace(" ", "_")
+        self.dir = Path(args.runs_dir) / (args.run_name or f"{tag}_{self.layout.name}_{args.seed}")
+        self.archive_path, self.state_path = self.dir / "archive.safetensors", self.dir / "state.pt"
+        if args.resume and not self.state_path.exists():
+            raise UserError(f"--resume: no checkpoint in {self.dir} (give the --run-name of an earlier run)")
+        if not args.resume and self.state_path.exists():
+            raise UserError(f"{self.dir} already holds a run: pass --resume to continue it or choose another --run-name")
+        torch.set_num_threads(args.torch_threads)
+        torch.manual_seed(args.seed)
+        self.policies = MLPPolicies(hidden=args.hidden)
+        L = self.layout
+        self.offset = L.reward_offset * L.episode_length
+        self.archive = GridArchive(solution_dim=self.policies.dim, dims=list(L.resolution),
+                                   ranges=list(zip(L.low, L.high)), qd_score_offset=-self.offset,
+                                   seed=args.seed, solution_dtype=np.float32)
+        self.rng = np.random.default_rng(args.seed)
+        self.emitter = IsoLineEmitter(self.archive, iso_sigma=args.iso_sigma, line_sigma=args.line_sigma,
+                                      initial_solutions=self.policies.init(args.init_batch, self.rng),
+                                      batch_size=emitter_batch or args.batch_size, seed=args.seed + 1)
+        self.sims = AntGoalSims(L, max(args.batch_size, args.init_batch), nthread=args.nthread)
+        self.iteration, self.env_steps, self.wall = 0, 0, 0.0
+        self.state: dict = {}   # method extras (PGA-ME: critic, actor, replay buffer), from `extra_state()`
+        self.extra_state = None
+        if args.resume:
+            self._load()
+        self.dir.mkdir(parents=True, exist_ok=True)
+        (self.dir / "args.json").write_text(json.dumps(asdict(args), indent=2, default=str) + "\n")
+        self.log = McapLogger(self.dir / "metrics.mcap", resume=args.resume)
+        self._t0 = time.time() - self.wall
+        self.bar = tqdm(total=args.total_env_steps, initial=min(self.env_steps, args.total_env_steps), unit="step",
+                        unit_scale=True, dynamic_ncols=True, desc=f"{method} {L.name}")
+
+    def _load(self) -> None:
+        tensors, meta = load_archive(self.archive_path)
+        if meta["layout"] != json.loads(json.dumps(self.layout.to_dict())) or meta["hidden"] != list(self.args.hidden):
+            raise UserError(f"--resume: {self.dir} was run on another layout or network; resume with the same --env and --hidden")
+        if len(tensors["solutions"]):
+            self.archive.add(tensors["solutions"], tensors["objectives"], tensors["measures"])
+        self.state = torch.load(self.state_path, weights_only=True)
+        self.iteration, self.env_steps, self.wall = (int(self.state["iteration"]), int(self.state["env_steps"]),
+                                                     float(self.state["wall_time_s"]))
+        rngs = json.loads(self.state["rng_json"])
+        self.rng.bit_generator.state = rngs["run"]
+        self.emitter._rng.bit_generator.state = rngs["emitter"]
+        self.archive._rng.bit_generator.state = rngs["archive"]
+        print(f"resuming {self.dir} at iteration {self.iteration} ({self.env_steps:,} env steps)")
+
+    @property
+    def done(self) -> bool:
+        return self.env_steps >= self.args.total_env_steps
+
+    def evaluate(self, params: np.ndarray, transitions: bool = False) -> dict:
+        """Evaluate offspring (n, D) in chunks of the sims' size; adds their env steps to the budget."""
+        outs = []
+        for lo in range(0, len(params), self.sims.num):
+            chunk = params[lo:lo + self.sims.num]
+            seeds = self.rng.integers(2**31, size=len(chunk))
+            outs.append(evaluate_policies(self.sims, self.policies, chunk, seeds, transitions))
+        res = {k: (sum(o[k] for o in outs) if k == "env_steps" else np.concatenate([o[k] for o in outs])) for k in outs[0]}
+        self.env_steps += res["env_steps"]
+        self.bar.update(res["env_steps"])
+        return res
+
+    def tell(self, params: np.ndarray, res: dict, extra: dict | None = None) -> None:
+        """Insert evaluated offspring, count the iteration, log, and checkpoint when due."""
+        add_info = self.archive.add(params, res["fitness"], res["descriptor"])
+        self.emitter.tell(params, res["fitness"], res["descriptor"], add_info)
+        self.iteration += 1
+        s = self.archive.stats
+        row = {"iteration": self.iteration, "env_steps": self.env_steps, "wall_time_s": time.time() - self._t0,
+               "coverage": float(s.coverage), "num_elites": int(s.num_elites),
+               "qd_score": float(s.qd_score) if s.num_elites else 0.0,
+               "best": float(s.obj_max + self.offset) if s.num_elites else 0.0,
+               "new_cells": int((add_info["status"] == 2).sum()), "improved": int((add_info["status"] == 1).sum()),
+               **(extra or {})}
+        self.log.log("qd/iteration", row)
+        self.bar.set_postfix(cov=f"{100 * row['coverage']:.1f}%", elites=row["num_elites"], it=self.iteration)
+        if self.iteration % self.args.checkpoint_every == 0 or self.done:
+            self.save()
+
+    def meta(self) -> dict:
+        return {"method": self.method, "env": self.layout.name, "layout": self.layout.to_dict(),
+                "obs_dim": self.policies.obs_dim, "act_dim": self.policies.act_dim, "hidden": list(self.policies.hidden),
+                "observation": "xy scaled to [-1, 1] by the bounds, qpos[2:], qvel (29-d)",
+                "iteration": self.iteration, "env_steps": self.env_steps, "wall_time_s": time.time() - self._t0,
+                "args": json.loads(json.dumps(asdict(self.args), default=str))}
+
+    def save(self) -> None:
+        """Archive first, then the state that points past it: a kill between the two resumes the
+        previous iteration's state with a newer archive, which only loses offspring bookkeeping."""
+        if self.extra_state is not None:
+            self.state.update(self.extra_state())
+        save_archive(self.archive_path, self.archive, self.meta())
+        rngs = {"run": self.rng.bit_generator.state, "emitter": self.emitter._rng.bit_generator.state,
+                "archive": self.archive._rng.bit_generator.state}
+        state = {**self.state, "iteration": self.iteration, "env_steps": self.env_steps,
+                 "wall_time_s": time.time() - self._t0, "rng_json": json.dumps(rngs)}
+        atomic_write(self.state_path, lambda tmp: torch.save(state, tmp))
+
+    def close(self) -> None:
+        self.bar.close()
+        self.log.close()
+        self.sims.close()
+

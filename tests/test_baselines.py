@@ -1,0 +1,158 @@
+"""MAP-Elites / PGA-ME baselines: batched policies, tiny runs, archive save/load, resume, re-evaluation."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import eval_corrected as ec
+from baselines.elites import (EliteController, MLPPolicies, evaluate_policies, load_archive,
+                              policy_observation)
+from baselines.pga_me import TD3, Args, ReplayBuffer
+from envs import AntGoalSims, UserError, load_layout
+from mcap_log import read_messages
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = {"name": "tiny_open", "walls": [], "start": [0.0, 0.0], "bounds": {"low": [-2, -2], "high": [2, 2]},
+        "resolution": [8, 8], "episode_length": 40, "task_reward": {"kind": "forward_velocity"},
+        "reward_offset": 3.0}
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def tiny_layout(tmp_path_factory):
+    p = tmp_path_factory.mktemp("layout") / "tiny_open.json"
+    p.write_text(json.dumps(TINY))
+    return p
+
+
+def test_batched_forward_equals_each_policy_alone():
+    pol = MLPPolicies(hidden=(16, 12))
+    params = torch.as_tensor(pol.init(5, np.random.default_rng(0)))
+    params[:, -8:] = torch.randn(5, 8)            # non-zero output biases, so biases are checked too
+    obs = torch.randn(5, 7, 29)
+    batched = pol.forward(params, obs)
+    for p in range(5):
+        # the same network built by hand from the flat vector: weight (in, out) row-major, then bias
+        h, off = obs[p], 0
+        for i, o in pol.layers:
+            w = params[p, off:off + i * o].reshape(i, o)
+            b = params[p, off + i * o:off + i * o + o]
+            h = torch.tanh(h @ w + b)
+            off += i * o + o
+        torch.testing.assert_close(batched[p], h)
+        torch.testing.assert_close(pol.forward(params[p:p + 1], obs[p:p + 1])[0], h)
+    assert pol.dim == 29 * 16 + 16 + 16 * 12 + 12 + 12 * 8 + 8
+
+
+def test_policy_observation_normalises_xy_by_the_bounds():
+    layout = load_layout("ant_trap")
+    sims = AntGoalSims(layout, 2)
+    sims.reset()
+    obs = policy_observation(sims, None)
+    low, high = np.array(layout.low), np.array(layout.high)
+    np.testing.assert_allclose(obs[:, :2], 2 * (sims.xy() - low) / (high - low) - 1)
+    np.testing.assert_allclose(obs[:, 2:15], sims.qpos()[:, 2:])
+    assert obs.shape == (2, 29)
+
+
+def test_training_rollout_and_corrected_eval_agree(tiny_layout):
+    """An elite scored during the search and re-evaluated by eval_corrected runs the same episode."""
+    layout = load_layout(str(tiny_layout))
+    pol = MLPPolicies()
+    params = pol.init(3, np.random.default_rng(1))
+    sims = AntGoalSims(layout, 3)
+    res = evaluate_policies(sims, pol, params, seeds=[0, 0, 0], transitions=True)
+    targets = np.array([layout.cell_center(layout.cell_of(xy)) for xy in res["descriptor"]])
+    again = ec.evaluate_units(EliteController(pol, params), layout, targets, 1, success_radius=0.5, progress=False)
+    np.testing.assert_allclose(again["objective"][:, 0], res["fitness"])
+    np.testing.assert_allclose(again["final_xy"][:, 0], res["descriptor"])
+    # the transitions are the steps taken: rewards sum to the fitness
+    assert len(res["obs"]) == res["env_steps"] and res["obs"].shape[1] == 29
+    assert np.isclose(res["reward"].sum(), res["fitness"].sum())
+
+
+def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
+    common = ["--env", str(tiny_layout), "--batch-size", "8", "--init-batch", "8", "--runs-dir", str(tmp_path),
+              "--run-name", "me", "--checkpoint-every", "1"]
+    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "600")
+    assert r.returncode == 0, r.stderr
+    tensors, meta = load_archive(tmp_path / "me" / "archive.safetensors")
+    first = meta["iteration"]
+    assert first >= 2 and meta["env_steps"] >= 600 and meta["method"] == "MAP-Elites"
+    assert len(tensors["solutions"]) >= 1 and tensors["solutions"].shape[1] == MLPPolicies().dim
+    layout = load_layout(str(tiny_layout))
+    for cell, m in zip(tensors["cells"], tensors["measures"]):   # each elite sits in its descriptor's cell
+        assert tuple(layout.cell_of(m)) == tuple(cell)
+    # a second start without --resume refuses; with it the iteration count continues
+    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "1200")
+    assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
+    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "1200", "--resume")
+    assert r.returncode == 0, r.stderr
+    _, meta2 = load_archive(tmp_path / "me" / "archive.safetensors")
+    assert meta2["iteration"] > first and meta2["env_steps"] >= 1200
+    iterations = [m["iteration"] for t, _, m in read_messages(tmp_path / "me" / "metrics.mcap") if t == "qd/iteration"]
+    assert iterations == list(range(1, meta2["iteration"] + 1))   # one log across the stop
+
+    # the corrected evaluation takes the archive
+    out = tmp_path / "cm.json"
+    r = _cli("eval_corrected.py", "--archive", str(tmp_path / "me" / "archive.safetensors"), "--num-evals", "2",
+             "--out", str(out), "--figures", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    row = json.loads(out.read_text())["tiny_open"]["MAP-Elites"]
+    assert row["evaluated_cells"] == len(load_archive(tmp_path / "me" / "archive.safetensors")[0]["cells"])
+    assert row["train_env_steps"] == meta2["env_steps"] and 0 < row["coverage"] <= 1
+    assert out.with_suffix(".md").exists()
+
+
+def test_pga_me_tiny_run_and_resume(tiny_layout, tmp_path):
+    common = ["--env", str(tiny_layout), "--batch-size", "8", "--num-pg", "4", "--init-batch", "8",
+              "--critic-steps", "4", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8",
+              "--replay-size", "5000", "--runs-dir", str(tmp_path), "--run-name", "pga", "--checkpoint-every", "1"]
+    r = _cli("baselines/pga_me.py", *common, "--total-env-steps", "700")
+    assert r.returncode == 0, r.stderr
+    _, meta = load_archive(tmp_path / "pga" / "archive.safetensors")
+    state = torch.load(tmp_path / "pga" / "state.pt", weights_only=True)
+    assert state["td3_steps"] == 4 * (meta["iteration"] - 1)       # no critic training before the first batch
+    assert state["buffer_size"] == meta["env_steps"]
+    r = _cli("baselines/pga_me.py", *common, "--total-env-steps", "1400", "--resume")
+    assert r.returncode == 0, r.stderr
+    _, meta2 = load_archive(tmp_path / "pga" / "archive.safetensors")
+    state2 = torch.load(tmp_path / "pga" / "state.pt", weights_only=True)
+    assert meta2["iteration"] > meta["iteration"] and state2["td3_steps"] == 4 * (meta2["iteration"] - 1)
+    assert state2["buffer_size"] == meta2["env_steps"]
+
+
+def test_pg_variation_climbs_the_critic():
+    pol = MLPPolicies(hidden=(16, 16))
+    args = Args(pg_steps=20, pg_batch=32, pg_lr=1e-2)
+    td3 = TD3(pol, args, np.random.default_rng(0))
+    buf = ReplayBuffer(1000)
+    rng = np.random.default_rng(1)
+    buf.add({"obs": rng.normal(size=(1000, 29)), "action": rng.uniform(-1, 1, (1000, 8)),
+             "reward": np.zeros(1000), "next_obs": rng.normal(size=(1000, 29)), "terminated": np.zeros(1000)})
+    parents = pol.init(3, rng)
+    children = td3.pg_variation(parents, buf)
+    obs = buf.data["obs"][:500]
+
+    def q(params):
+        with torch.no_grad():
+            return td3.critic(obs[None].expand(len(params), -1, -1),
+                              pol.forward(torch.as_tensor(params), obs[None].expand(len(params), -1, -1)))[0].mean(1)
+    assert (q(children) > q(parents)).all()
+    assert all(p.requires_grad for p in td3.critic.parameters())   # the critic is trainable again
+
+
+def test_bad_archive_one_line(tmp_path):
+    (tmp_path / "junk.safetensors").write_bytes(b"not a file")
+    for path, message in ((tmp_path / "missing.safetensors", "does not exist"), (tmp_path / "junk.safetensors", "corrupt")):
+        with pytest.raises(UserError, match=message):
+            load_archive(path)
+        r = _cli("eval_corrected.py", "--archive", str(path))
+        assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
