@@ -20,6 +20,7 @@ import base64
 import heapq
 import json
 import time
+from collections import deque
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Literal
@@ -43,9 +44,12 @@ class Args:
     """layout name (ant_trap, ant_maze, ...) or a layout .json path"""
     out: str | None = None
     """plan JSON; default results/plan_<env>.json (a PNG is written beside it)"""
-    mode: Literal["frontier", "exact"] = "frontier"
+    mode: Literal["async", "frontier", "exact"] = "async"
+    """when nodes are settled (see `plan`): async keeps the batch full, frontier waits for each
+    round's probes, exact pops one node at a time"""
     band: float = 1.0
-    """frontier mode: pop every node within this many metres of the smallest tentative distance"""
+    """async and frontier modes: settle nodes up to this many metres beyond the smallest distance
+    still possible; async with band 0 is exact Dijkstra"""
     margin: int = 2
     """planning cells added outside the archive bounds on every side: the world goes on past the
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
@@ -73,6 +77,10 @@ class Probe:
     success: bool = False
     steps: int = 0
     end_state: np.ndarray | None = None
+    known: bool = False
+    """replayed from the journal: holds a slot for its recorded steps without simulating"""
+    seq: int = -1
+    """submission number within a plan"""
 
 
 def _encode(a: np.ndarray) -> str:
@@ -84,58 +92,97 @@ def _decode(s: str) -> np.ndarray:
 
 
 class ProbeRunner:
-    """Runs probes in `batch` sims; a slot whose probe ends takes the next probe at once."""
+    """Runs probes in `batch` slots of the vector env; a slot whose probe ends takes the next queued
+    probe on the next step. `submit` queues probes, `step` advances every busy slot by one env step
+    and returns the probes that ended, in slot order.
+
+    A probe replayed from the journal (`known`) holds a slot for its recorded number of steps
+    without simulating, so a resumed plan schedules, and therefore settles, exactly as the
+    interrupted one did.
+    """
 
     def __init__(self, agent, layout: Layout, probe_steps: int, success_radius: float, batch: int, nthread: int):
         self.agent, self.layout, self.probe_steps = agent, layout, probe_steps
         self.sims = AntGoalSims(layout, batch, success_radius=success_radius,
                                 max_episode_steps=10**9, nthread=nthread)
-        self.env_steps = 0
+        self._init_slots(batch)
 
-    def run(self, probes: list[Probe], states: dict) -> None:
-        """Fill in success, steps and end_state of each probe; `states[cell]` is the saved state (state_size,)."""
-        sims, queue = self.sims, list(range(len(probes)))[::-1]
-        slot_probe = np.full(sims.num, -1)
-        slot_t = np.zeros(sims.num, dtype=int)
+    def _init_slots(self, batch: int) -> None:
+        self.batch, self.queue, self.states = batch, deque(), {}
+        self.slot_probe: list[Probe | None] = [None] * batch
+        self.occupied = np.zeros(batch, dtype=bool)
+        self.replaying = np.zeros(batch, dtype=bool)      # the slot holds a known probe
+        self.replay_steps = np.zeros(batch, dtype=int)
+        self.slot_t = np.zeros(batch, dtype=int)
+        self.env_steps = self.step_calls = 0
 
-        def load(slot):
-            k = queue.pop()
-            p = probes[k]
-            sims.set_state(states[p.src], [slot])
-            sims.set_goal(self.layout.cell_center(p.dst), [slot])
-            slot_probe[slot], slot_t[slot] = k, 0
+    @property
+    def busy(self) -> bool:
+        return bool(self.queue) or bool(self.occupied.any())
 
-        for slot in range(min(sims.num, len(queue))):
-            load(slot)
-        while (slot_probe >= 0).any():
-            active = np.flatnonzero(slot_probe >= 0)
-            _, _, term, _, info = sims.step(self.agent.act(sims.observe(active)), active)
-            self.env_steps += len(active)
-            slot_t[active] += 1
-            ended = info["success"] | term | (slot_t[active] >= self.probe_steps)
-            for r in np.flatnonzero(ended):
-                slot = active[r]
-                p = probes[slot_probe[slot]]
-                p.success, p.steps = bool(info["success"][r]), int(slot_t[slot])
-                if p.success:
-                    p.end_state = sims.get_state([slot])[0]
-                slot_probe[slot] = -1
-                if queue:
-                    load(slot)
+    def submit(self, probes: list[Probe], states: dict) -> None:
+        """Queue probes; `states[cell]` is the saved simulator state (state_size,) of each source."""
+        self.states = states
+        self.queue.extend(probes)
+
+    def step(self) -> list[Probe]:
+        for s in np.flatnonzero(~self.occupied)[:len(self.queue)].tolist():
+            p = self.queue.popleft()
+            self.slot_probe[s], self.slot_t[s], self.occupied[s] = p, 0, True
+            self.replaying[s], self.replay_steps[s] = p.known, p.steps
+            if not p.known:
+                self._load(s, p)
+        busy = np.flatnonzero(self.occupied)
+        real = busy[~self.replaying[busy]]
+        ended = self._simulate(real) if len(real) else {}
+        self.step_calls += 1
+        self.slot_t[busy] += 1
+        replayed = busy[self.replaying[busy] & (self.slot_t[busy] >= self.replay_steps[busy])]
+        done = []
+        for s in sorted([*ended, *replayed.tolist()]):
+            p = self.slot_probe[s]
+            if not p.known:
+                p.success, p.end_state = ended[s]
+                p.steps = int(self.slot_t[s])
+            done.append(p)
+            self.slot_probe[s], self.occupied[s] = None, False
+        return done
+
+    def _load(self, slot: int, p: Probe) -> None:
+        self.sims.set_state(self.states[p.src], [slot])
+        self.sims.set_goal(self.layout.cell_center(p.dst), [slot])
+
+    def _simulate(self, slots: np.ndarray) -> dict[int, tuple[bool, np.ndarray | None]]:
+        """One env step of `slots`; {slot: (success, end state if success)} of the probes that ended."""
+        sims = self.sims
+        _, _, term, _, info = sims.step(self.agent.act(sims.observe(slots)), slots)
+        self.env_steps += len(slots)
+        ended = info["success"] | term | (self.slot_t[slots] + 1 >= self.probe_steps)
+        return {int(s): (bool(ok), sims.get_state([s])[0] if ok else None)
+                for s, ok in zip(slots[ended], info["success"][ended])}
 
     def close(self):
         self.sims.close()
 
 
-def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "frontier",
+def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
          band: float = 1.0, margin: int = 0, journal_path: Path | None = None, resume: bool = False,
          progress: bool = True) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
 
+    Which nodes are settled (popped) when:
+    - exact: one node, once every probe has ended;
+    - frontier: every node within `band` m of the smallest tentative distance, once every probe has ended;
+    - async: whenever some node's tentative distance is within `band` of L, the smallest distance any
+      unsettled node can still get: L = min(smallest tentative distance, min over pending probes of
+      dist[src] + edge weight). Probes of newly settled nodes start in the slots freed by ended ones,
+      so the batch never drains between rounds. With band 0 this is exact Dijkstra, in parallel.
     Cells are archive indices (i, j); margin cells have indices below 0 or from nx on. Returns
     `dist` (nx + 2m, ny + 2m) and `parent` (nx + 2m, ny + 2m, 2) indexed by (i + m, j + m),
     the margin m, and probe counts.
     """
+    if mode not in ("exact", "frontier", "async"):
+        raise ValueError(f"unknown mode '{mode}'")
     nx, ny = layout.resolution
     m = int(margin)
     start = tuple(int(c) for c in layout.cell_of(layout.start))
@@ -146,9 +193,14 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
     def at(c):
         return c[0] + m, c[1] + m
 
+    def weight(p: Probe) -> float:
+        return float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
+
     states = {start: start_state}
     dist[at(start)] = 0.0
     heap = [(0.0, start)]
+    pending: list[tuple[float, int]] = []      # (dist[src] + weight, seq) of the probes not yet ended
+    ended: set[int] = set()
 
     known: dict[tuple, Probe] = {}
     if resume and journal_path is not None and journal_path.exists():
@@ -157,55 +209,76 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
                 j = json.loads(line)
             except json.JSONDecodeError:     # a line cut short by the kill
                 continue
-            p = Probe(tuple(j["src"]), tuple(j["dst"]), j["success"], j["steps"],
-                      _decode(j["state"]) if j["success"] else None)
-            known[(p.src, p.dst)] = p
+            known[(tuple(j["src"]), tuple(j["dst"]))] = Probe(
+                tuple(j["src"]), tuple(j["dst"]), j["success"], j["steps"],
+                _decode(j["state"]) if j["success"] else None, known=True)
     journal = open(journal_path, "a" if resume else "w") if journal_path is not None else None
 
-    probes_run = probes_replayed = 0
+    def top() -> float:
+        """Smallest valid tentative distance in the heap (stale entries dropped), inf if none."""
+        while heap and (settled[at(heap[0][1])] or heap[0][0] > dist[at(heap[0][1])]):
+            heapq.heappop(heap)
+        return heap[0][0] if heap else np.inf
+
+    def pending_bound() -> float:
+        while pending and pending[0][1] in ended:
+            heapq.heappop(pending)
+        return pending[0][0] if pending else np.inf
+
+    def pop_ready() -> list:
+        if mode != "async" and runner.busy:
+            return []
+        limit = min(top(), pending_bound()) + (0.0 if mode == "exact" else band)
+        popped = []
+        while np.isfinite(top()) and top() <= limit and not (mode == "exact" and popped):
+            _, u = heapq.heappop(heap)
+            settled[at(u)] = True
+            popped.append(u)
+        return popped
+
+    probes_run = probes_replayed = n_submitted = 0
     t0 = time.time()
     bar = tqdm(total=nx * ny, unit="cell", desc=f"plan {layout.name}", disable=not progress, dynamic_ncols=True)
     try:
-        while heap:
-            d_min = heap[0][0]
-            popped = []
-            while heap and (not popped or (mode == "frontier" and heap[0][0] <= d_min + band)):
-                d, u = heapq.heappop(heap)
-                if settled[at(u)] or d > dist[at(u)]:
-                    continue
-                settled[at(u)] = True
-                popped.append(u)
-            if not popped:
-                continue
-            todo, fresh = [], []
+        while True:
+            popped = pop_ready()
+            new = []
             for u in popped:
                 for di, dj in NEIGHBOURS:
                     v = (u[0] + di, u[1] + dj)
                     if -m <= v[0] < nx + m and -m <= v[1] < ny + m and not settled[at(v)]:
-                        p = known.get((u, v))
-                        if p is None:
-                            p = Probe(u, v)
-                            fresh.append(p)
-                        todo.append(p)
-            runner.run(fresh, states)
+                        p = known.get((u, v)) or Probe(u, v)
+                        if dist[at(u)] + weight(p) >= dist[at(v)] - 1e-12:
+                            continue     # could not improve v even if it succeeded: not worth a rollout
+                        p.seq = n_submitted = n_submitted + 1
+                        heapq.heappush(pending, (dist[at(u)] + weight(p), p.seq))
+                        new.append(p)
+            runner.submit(new, states)
+            bar.update(sum(0 <= u[0] < nx and 0 <= u[1] < ny for u in popped))
+            if not runner.busy:
+                if np.isfinite(top()):
+                    continue
+                break
+            finished = runner.step()
+            fresh = [p for p in finished if not p.known]
             probes_run += len(fresh)
-            probes_replayed += len(todo) - len(fresh)
+            probes_replayed += len(finished) - len(fresh)
             if journal is not None and fresh:
                 for p in fresh:
                     journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success, "steps": p.steps,
                                               "state": _encode(p.end_state) if p.success else None}) + "\n")
                 journal.flush()
-            for p in todo:     # relax in a fixed order so that a replay yields the same plan
-                if not p.success:
+            for p in finished:     # slot order: deterministic, so that a replay yields the same plan
+                ended.add(p.seq)
+                if not p.success or settled[at(p.dst)]:
                     continue
-                w = float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
-                nd = dist[at(p.src)] + w
+                nd = dist[at(p.src)] + weight(p)
                 if nd < dist[at(p.dst)] - 1e-12:
                     dist[at(p.dst)], parent[at(p.dst)] = nd, p.src
                     states[p.dst] = p.end_state
                     heapq.heappush(heap, (nd, p.dst))
-            bar.update(sum(0 <= u[0] < nx and 0 <= u[1] < ny for u in popped))
-            bar.set_postfix(probes=probes_run, probes_s=f"{probes_run / max(time.time() - t0, 1e-9):.0f}")
+            if finished:
+                bar.set_postfix(probes=probes_run, probes_s=f"{probes_run / max(time.time() - t0, 1e-9):.0f}")
     finally:
         bar.close()
         if journal is not None:

@@ -23,10 +23,12 @@ from policy import Agent, atomic_write, load_policy
 
 def evaluate_goal_reaching(agent: Agent, layout, distances, goals_per_distance: int, *, max_steps: int = 200,
                            success_radius: float = 0.5, seed: int = 0, batch: int = 256,
-                           nthread: int = 2) -> dict:
+                           nthread: int = 2, sims_class=AntGoalSims) -> dict:
     """Per distance (m): success rate, mean steps to success, mean speed toward the goal (m/s), fall rate.
 
     `distances` may hold numbers or a (low, high) pair meaning distances uniform in that range.
+    Speed of a success after k steps from d0 metres: (d0 - success_radius) / (k * 0.05 s), the
+    distance it had to cover over the time it took. `sims_class` lets tests drive a stand-in.
     """
     layout = load_layout(layout)
     rng = np.random.default_rng(seed)
@@ -39,7 +41,7 @@ def evaluate_goal_reaching(agent: Agent, layout, distances, goals_per_distance: 
         fell = np.zeros(n, dtype=bool)
         for lo in range(0, n, batch):
             hi = min(n, lo + batch)
-            sims = AntGoalSims(layout, hi - lo, success_radius=success_radius, max_episode_steps=max_steps + 1,
+            sims = sims_class(layout, hi - lo, success_radius=success_radius, max_episode_steps=max_steps + 1,
                                nthread=nthread)
             sims.seed(rng.integers(0, 2**31, hi - lo))
             sims.reset()
@@ -57,7 +59,7 @@ def evaluate_goal_reaching(agent: Agent, layout, distances, goals_per_distance: 
                     break
             sims.close()
         ok = steps > 0
-        speed = (d0[ok] - success_radius) / (steps[ok] * 0.05)
+        speed = (d0[ok] - success_radius) / (steps[ok] * sims.dt)
         key = f"{spec[0]:g}-{spec[1]:g}" if isinstance(spec, (tuple, list)) else f"{float(spec):g}"
         results[key] = {
             "goals": int(n), "success_rate": float(ok.mean()), "fall_rate": float(fell.mean()),

@@ -3,8 +3,8 @@
     python bench/bench_planner.py [--layouts ant_trap ant_maze]
 
 In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
-bench_env.py), then a full frontier-mode plan with the shipped policy. Writes
-bench/results/bench_planner.json.
+bench_env.py), then a full plan with the shipped policy in each of `--modes` (async, the default,
+and frontier, which waits for each round's probes). Writes bench/results/bench_planner.json.
 """
 from __future__ import annotations
 
@@ -36,6 +36,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layouts", nargs="+", default=["ant_trap", "ant_maze"])
     ap.add_argument("--ckpt", default=str(ROOT / "results" / "policy.safetensors"))
+    ap.add_argument("--modes", nargs="+", default=["async", "frontier"])
+    ap.add_argument("--band", type=float, default=1.0)
     ap.add_argument("--seconds", type=float, default=3.0)
     a = ap.parse_args()
     torch.set_num_threads(1)
@@ -43,23 +45,26 @@ def main() -> None:
     out = {}
     for name in a.layouts:
         layout = load_layout(name)
-        ceil = ceilings(layout, a.seconds)
         sims = AntGoalSims(layout, 1)
         sims.seed([0])
         sims.reset()
-        runner = dp.ProbeRunner(agent, layout, 100, 0.3, 256, 2)
-        t0 = time.perf_counter()
-        res = dp.plan(layout, runner, sims.get_state()[0], margin=2, progress=False)
-        wall = time.perf_counter() - t0
-        runner.close()
-        rate = runner.env_steps / wall
-        out[name] = {"wall_s": wall, "probes": res["probes"], "probes_per_s": res["probes"] / wall,
-                     "env_steps": runner.env_steps, "env_steps_per_s": rate,
-                     "reached": int(np.isfinite(dp.archive_view(res, layout)[0]).sum()), **ceil,
-                     "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
-        r = out[name]
-        print(f"| {name} | {wall:.1f} s | {r['probes']} | {r['probes_per_s']:.0f} | {rate:,.0f} | "
-              f"{ceil['vector_env_2threads']:,.0f} | {r['fraction_of_ceiling']:.2f} |", flush=True)
+        for mode in a.modes:
+            ceil = ceilings(layout, a.seconds)      # next to each plan: the machine's load drifts
+            runner = dp.ProbeRunner(agent, layout, 100, 0.3, 256, 2)
+            t0 = time.perf_counter()
+            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=2, progress=False)
+            wall = time.perf_counter() - t0
+            runner.close()
+            rate = runner.env_steps / wall
+            r = out.setdefault(name, {})[mode] = {**ceil,
+                "wall_s": wall, "probes": res["probes"], "probes_per_s": res["probes"] / wall,
+                "env_steps": runner.env_steps, "env_steps_per_s": rate,
+                "mean_busy_slots": runner.env_steps / runner.step_calls,
+                "reached": int(np.isfinite(dp.archive_view(res, layout)[0]).sum()),
+                "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
+            print(f"| {name} | {mode} | {wall:.1f} s | {r['probes']} ({r['probes_per_s']:.0f}/s) | "
+                  f"{r['mean_busy_slots']:.0f} | {rate:,.0f} | {ceil['vector_env_2threads']:,.0f} | "
+                  f"{r['fraction_of_ceiling']:.2f} |", flush=True)
     atomic_write(ROOT / "bench" / "results" / "bench_planner.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
 

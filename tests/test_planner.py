@@ -40,18 +40,30 @@ def free_edge(layout, u, v):
     return all(seg_dist(p, q, np.array(w.start), np.array(w.end)) > w.radius + BODY for w in layout.walls)
 
 
-class StraightLineRunner:
-    """Stand-in for ProbeRunner: the torso moves straight to the goal unless a wall is in the way."""
+class StraightLineRunner(dp.ProbeRunner):
+    """Stand-in physics for ProbeRunner's slots: the torso moves straight to the goal unless a wall is
+    in the way; a probe takes `steps(probe)` env steps (10 unless told)."""
 
-    def __init__(self, layout):
-        self.layout, self.env_steps, self.calls = layout, 0, 0
+    def __init__(self, layout, batch=64, steps=lambda p: 10):
+        self.layout, self.calls, self.probe_len = layout, 0, steps
+        self._init_slots(batch)
 
-    def run(self, probes, states):
-        self.calls += len(probes)
-        for p in probes:
-            p.success = free_edge(self.layout, p.src, p.dst)
-            p.steps = 10
-            p.end_state = np.array([*self.layout.cell_center(p.dst)])
+    def _load(self, slot, p):
+        self.calls += 1
+
+    def _simulate(self, slots):
+        self.env_steps += len(slots)
+        out = {}
+        for s in slots.tolist():
+            p = self.slot_probe[s]
+            if self.slot_t[s] + 1 >= self.probe_len(p):
+                out[s] = (free_edge(self.layout, p.src, p.dst), np.array([*self.layout.cell_center(p.dst)]))
+        return out
+
+
+def uneven(p):
+    """Probe lengths from 3 to 17 steps, a fixed function of the edge."""
+    return 3 + (7 * p.src[0] + 5 * p.src[1] + 3 * p.dst[0] + p.dst[1]) % 15
 
 
 def truth_graph(layout):
@@ -67,10 +79,10 @@ def truth_graph(layout):
     return g
 
 
-@pytest.mark.parametrize("mode", ["exact", "frontier"])
-def test_distances_equal_networkx(mode):
+@pytest.mark.parametrize("mode, band", [("exact", 0.0), ("frontier", 1.0), ("async", 0.0)])
+def test_distances_equal_networkx(mode, band):
     layout = small_layout()
-    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), mode=mode, band=0.0 if mode == "exact" else 1.0,
+    res = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode=mode, band=band,
                   progress=False)
     truth = nx.single_source_dijkstra_path_length(truth_graph(layout), (0, 0))
     nxc, nyc = layout.resolution
@@ -90,30 +102,50 @@ def test_distances_equal_networkx(mode):
     assert res["dist"][4, 0] > np.linalg.norm(layout.cell_center((4, 0)) - layout.cell_center((0, 0))) + 0.5
 
 
-def test_frontier_mode_probes_in_large_batches():
+def test_async_band_settles_early_but_never_below_the_true_distance():
+    layout = small_layout()
+    truth = nx.single_source_dijkstra_path_length(truth_graph(layout), (0, 0))
+    res = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode="async", band=1.0,
+                  progress=False)
+    reached = {(i, j) for i, j in zip(*np.nonzero(np.isfinite(res["dist"])))}
+    assert reached == set(truth)
+    excess = np.array([res["dist"][c] - truth[c] for c in truth])
+    assert (excess >= -1e-9).all()          # every distance is the length of a walked path
+    print(f"mean excess {excess.mean():.3f} m, max {excess.max():.3f} m")
+    assert excess.mean() < 0.5 and excess.max() < 2.0   # band 1 m: about half a band on average
+
+
+def test_frontier_mode_probes_in_large_batches_and_async_keeps_slots_busy():
     layout = small_layout()
     sizes = []
 
     class Counting(StraightLineRunner):
-        def run(self, probes, states):
-            sizes.append(len(probes))
-            super().run(probes, states)
+        def submit(self, probes, states):
+            if probes:
+                sizes.append(len(probes))
+            super().submit(probes, states)
 
-    dp.plan(layout, Counting(layout), np.zeros(2), mode="frontier", band=2.0, progress=False)
-    frontier_calls = len(sizes)
-    sizes.clear()
-    dp.plan(layout, Counting(layout), np.zeros(2), mode="exact", progress=False)
-    assert frontier_calls < len(sizes)
+    runners = {}
+    for mode in ("exact", "frontier", "async"):
+        sizes.clear()
+        runners[mode] = Counting(layout, steps=uneven)
+        dp.plan(layout, runners[mode], np.zeros(2), mode=mode, band=1.0, progress=False)
+        runners[mode].submits = len(sizes)
+    assert runners["frontier"].submits < runners["exact"].submits
+    # fewer steps of the batch: async starts probes while the slow ones of a round still run
+    assert runners["async"].step_calls < runners["frontier"].step_calls < runners["exact"].step_calls
 
 
-def test_resume_replays_journal_and_yields_same_plan(tmp_path):
+@pytest.mark.parametrize("mode", ["async", "frontier"])
+def test_resume_replays_journal_and_yields_same_plan(tmp_path, mode):
     layout = small_layout()
     journal = tmp_path / "j.jsonl"
-    full = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), journal_path=journal, progress=False)
+    full = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode=mode, journal_path=journal,
+                   progress=False)
     lines = journal.read_text().splitlines()
     journal.write_text("\n".join(lines[: len(lines) // 2]) + "\n" + lines[len(lines) // 2][:17])  # cut mid-line
-    runner = StraightLineRunner(layout)
-    resumed = dp.plan(layout, runner, np.zeros(2), journal_path=journal, resume=True, progress=False)
+    runner = StraightLineRunner(layout, steps=uneven)
+    resumed = dp.plan(layout, runner, np.zeros(2), mode=mode, journal_path=journal, resume=True, progress=False)
     np.testing.assert_array_equal(full["dist"], resumed["dist"])
     np.testing.assert_array_equal(full["parent"], resumed["parent"])
     assert 0 < runner.calls < full["probes"]

@@ -389,3 +389,36 @@ def test_unknown_env_lists_layouts(tmp_path):
 def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
     with pytest.raises(UserError, match=f"{flag} must be at least 1, got 0"):
         train(monkeypatch, tmp_path, "--run-name", "x", flag, "0")
+
+
+class ConstantSpeedSims(__import__("envs").AntGoalSims):
+    """Stand-in physics: the torso glides straight at the goal at SPEED m/s, upright, whatever the action."""
+    SPEED = 0.9
+
+    def _physics(self, idx, action):
+        xy_before = self.xy(idx)
+        for i in idx.tolist():
+            d = self.goals[i] - self._qpos[i][:2]
+            self._qpos[i][:2] += d / np.linalg.norm(d) * self.SPEED * self.dt
+            self._qvel[i][:] = 0.0
+        return xy_before, self.qpos(idx), self.qvel(idx)
+
+
+def test_goal_reaching_speed_is_exact_on_a_constant_speed_stand_in():
+    from goal_reaching import evaluate_goal_reaching
+
+    class Still:
+        def act(self, obs):
+            return np.zeros((len(obs), 8))
+
+    res = evaluate_goal_reaching(Still(), "ant_open", [2.5, 1.5], 20, success_radius=0.5, max_steps=200,
+                                 sims_class=ConstantSpeedSims, batch=8)
+    for d0 in (2.5, 1.5):
+        steps = np.ceil((d0 - 0.5) / (0.9 * 0.05))      # 45 and 23 steps of 4.5 cm
+        r = res[f"{d0:g}"]
+        assert r["success_rate"] == 1.0 and r["fall_rate"] == 0.0 and r["mean_steps"] == steps
+        assert r["mean_speed_mps"] == pytest.approx((d0 - 0.5) / (steps * 0.05), rel=1e-12)
+        assert 0.9 * (steps - 1) / steps <= r["mean_speed_mps"] <= 0.9   # within one step of the true speed
+    # too slow for the step limit: no success, no speed
+    res = evaluate_goal_reaching(Still(), "ant_open", [2.5], 4, max_steps=10, sims_class=ConstantSpeedSims)
+    assert res["2.5"]["success_rate"] == 0.0 and res["2.5"]["mean_speed_mps"] is None
