@@ -12,7 +12,11 @@ import numpy as np
 
 from envs.layout import Layout
 
-ANT_BODY_RADIUS = 0.4   # torso sphere 0.25 m plus part of the hips; legs reach further but fold
+# The ant's radius, legs included: how close its torso centre gets to a wall face. Measured with
+# bench/wall_clearance.py (README, "Ground truth"): driven at goals on a wall, the shipped policy's
+# torso stays 0.71 / 0.90 / 1.05 m (10th / 50th / 90th percentile of the closest approach) from
+# the face, the legs against it. 0.7 m is the near end. (The torso sphere alone is 0.25 m.)
+ANT_BODY_RADIUS = 0.7
 
 
 def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:

@@ -39,12 +39,14 @@ def test_ascii_import_geometry(tmp_path):
     assert ((7.0, 5.0), (1.0, 1.0)) in boxes             # row 2: "1" at column 3
     assert len(layout.boxes) == 2 + 2 * 3                # top, bottom, and two boxes on each of rows 1-3
     # the ground truth: the free corridor (cells of blocks (1,1),(1,2),(2,2),(3,1),(3,2)) minus clearance
-    reach = reachable_cells(layout)
+    reach = reachable_cells(layout, body_radius=0.4)     # a slim body: these 2 m corridors are narrow
     centers = {tuple(layout.cell_center((i, j))): reach[i, j] for i in range(8) for j in range(10)}
     assert centers[(3.5, 7.5)] and centers[(5.5, 5.5)] and centers[(3.5, 3.5)]
     assert not centers[(1.5, 5.5)]                       # inside a wall block
     assert not centers[(0.5, 0.5)]
     assert reach.sum() > 0
+    # the ant's 0.7 m with legs fits no cell centre of a 2 m corridor (all lie 0.5 m from a wall)
+    assert not reachable_cells(layout).any()
     assert np.all(wall_clearance(layout, np.array([[4.0, 9.0]])) < 0)     # inside the top box
 
 
