@@ -10,8 +10,10 @@ current cell was reached, sets the goal to the neighbour's centre and rolls the 
 most `probe_steps`; it succeeds if the torso comes within `success_radius` of the centre. A probe
 that improves the neighbour's distance stores its end state as the neighbour's saved state.
 
-Frontier mode (default) pops every node within `band` metres of the minimum distance at once, so
-that hundreds of probes run together in the vector env; `--mode exact` pops one node at a time.
+Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
+probe can bring any node more than `band` metres below it, and starts its probes in the slots that
+ended ones free, so hundreds of probes run together; frontier mode pops every node within `band`
+of the smallest distance and waits for their probes; `--mode exact` pops one node at a time.
 Probe results are journaled (runs/plan_<env>.journal.jsonl); `--resume` replays them and goes on.
 """
 from __future__ import annotations

@@ -31,7 +31,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.ground_truth import reachable_cells
+from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
 from policy import atomic_write, load_policy
 
@@ -53,6 +53,13 @@ class Route:
     waypoints: np.ndarray
 
 
+# Intermediate waypoints are passed within 0.5 m rather than the planner's 0.3: a waypoint beside a
+# wall that one probe reached from its saved state is often out of the torso's reach from another
+# (the legs hit the wall first), and the ant stalls there. On AntTrap routes of at most 9 m (those
+# walkable in one episode), 4 evaluations each: arrived 62% / 77% / 76% at 0.3 / 0.5 / 0.75 m.
+PASS_RADIUS = 0.5
+
+
 @dataclass
 class Args:
     plan: str = "results/plan_ant_trap.json"
@@ -72,28 +79,32 @@ class Args:
     figures: str = "results"
     """folder for the heatmaps"""
     lookahead: float = 2.0
-    """steer toward the first waypoint farther than this (m); the success radius = plain rule"""
+    """steer toward the farthest waypoint within this distance (m) that cuts no corner"""
+    pass_radius: float = PASS_RADIUS
+    """an intermediate waypoint counts as passed within this distance (m); the plan's success
+    radius (0.3) with lookahead 0.3 is the plain rule"""
     batch: int = 256
     nthread: int = 2
     seed: int = 0
 
 
-def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, success_radius: float,
+
+def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
                  lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
     """Route following with a look-ahead that never cuts a corner of the path.
 
     wps (E, K, 2) padded waypoints, wp_i (E,) index of the next waypoint to reach, last (E,) the
     final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
-    `success_radius`) and the index of the goal to hand the policy: the farthest waypoint within
-    `lookahead` metres such that every waypoint before it lies within `corner_tolerance` metres of
-    the straight line from the torso. On a straight stretch the ant steers at a point ahead and
+    `pass_radius`; the last one stays the goal) and the index of the goal to hand the policy: the
+    farthest waypoint within `lookahead` metres such that every waypoint before it lies within
+    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant steers at a point ahead and
     keeps its speed; at a turn the goal stays at the corner, so the ant does not clip the wall the
     path bends around (the planner knows no walls, only that the path's edges were walkable).
     """
     rows = np.arange(len(wp_i))
     wp_i = wp_i.copy()
     for _ in range(wps.shape[1]):
-        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < success_radius)
+        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < pass_radius)
         if not adv.any():
             break
         wp_i[adv] += 1
@@ -124,8 +135,8 @@ class RouteController:
     """Drives evaluation episodes along planned routes with the goal-conditioned policy: episode e
     follows route `unit[e]` with `follow_route` (a look-ahead that does not cut corners)."""
 
-    def __init__(self, agent, routes: list[Route], success_radius: float, lookahead: float):
-        self.agent, self.routes, self.success_radius, self.lookahead = agent, routes, success_radius, lookahead
+    def __init__(self, agent, routes: list[Route], pass_radius: float, lookahead: float):
+        self.agent, self.routes, self.pass_radius, self.lookahead = agent, routes, pass_radius, lookahead
 
     def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
         kmax = max(len(self.routes[u].waypoints) for u in units)
@@ -136,7 +147,7 @@ class RouteController:
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], sims.xy(a),
-                                            self.success_radius, self.lookahead)
+                                            self.pass_radius, self.lookahead)
         sims.set_goal(self.wps[a, goal_i], a)
         return self.agent.act(sims.observe(a))
 
@@ -196,12 +207,12 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    lookahead: float = 2.0, seed: int = 0, batch: int = 256, nthread: int = 2,
-                    progress: bool = True) -> dict:
+                    lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, seed: int = 0, batch: int = 256,
+                    nthread: int = 2, progress: bool = True) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
-    `lookahead = success_radius` gives the plain rule (steer at the next cell centre)."""
+    `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    return evaluate_units(RouteController(agent, routes, success_radius, lookahead), layout, targets, num_evals,
+    return evaluate_units(RouteController(agent, routes, pass_radius, lookahead), layout, targets, num_evals,
                           success_radius=success_radius, seed=seed, batch=batch, nthread=nthread, progress=progress)
 
 
@@ -225,7 +236,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     for c, e in zip(cells, err):
         dem_grid[tuple(c)] = e
     stats = archive.stats
-    reachable = reachable_cells(layout)
+    reachable, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
     filled = np.zeros(layout.resolution, dtype=bool)
     if stats.num_elites:
         filled[tuple(archive.int_to_grid_index(archive.data()["index"]).T)] = True
@@ -240,6 +251,10 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         # judged against the geometry (the planner never saw it): filled cells among the reachable ones
         "reachable_cells": int(reachable.sum()),
         "coverage_of_reachable": float((filled & reachable).sum() / max(reachable.sum(), 1)),
+        "body_radius": ANT_BODY_RADIUS,
+        # the same for a slim ant (torso and hips), whose ground truth admits cells closer to walls
+        "reachable_cells_slim": int(slim.sum()),
+        "coverage_of_reachable_slim": float((filled & slim).sum() / max(slim.sum(), 1)),
     }
     return metrics, archive, dem_grid
 
@@ -339,8 +354,9 @@ def plan_units(args: Args):
     success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
     routes = routes_from_plan(plan)
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    return (METHOD, layout, RouteController(agent, routes, success_radius, args.lookahead), [r.cell for r in routes],
-            targets, success_radius, {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead})
+    return (METHOD, layout, RouteController(agent, routes, args.pass_radius, args.lookahead),
+            [r.cell for r in routes], targets, success_radius,
+            {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius})
 
 
 def archive_units(args: Args):

@@ -23,7 +23,7 @@ import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import follow_route, load_plan  # noqa: E402
+from eval_corrected import PASS_RADIUS, follow_route, load_plan  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -65,7 +65,7 @@ def add_marker(scene, pos, rgba, size=0.15) -> None:
 
 def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", seconds: float = 20.0,
                  width: int = 320, height: int = 240, fps: int = 10, success_radius: float = 0.5,
-                 lookahead: float = 2.0, seed: int = 0) -> list[np.ndarray]:
+                 lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, seed: int = 0) -> list[np.ndarray]:
     """Frames (H, W, 3) uint8 of one episode following `waypoints` (k, 2) with the policy."""
     sims = AntGoalSims(layout, 1, success_radius=success_radius)
     sims.seed([seed])
@@ -90,7 +90,7 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
     frames = []
     try:
         for t in range(steps):
-            wp_i, goal_i = follow_route(wps, wp_i, last, sims.xy(), success_radius, lookahead)
+            wp_i, goal_i = follow_route(wps, wp_i, last, sims.xy(), pass_radius, lookahead)
             sims.set_goal(wps[0, goal_i[0]])
             _, _, term, _, _ = sims.step(agent.act(sims.observe()))
             if t % every == 0:

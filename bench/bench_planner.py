@@ -4,7 +4,8 @@
 
 In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
 bench_env.py), then a full plan with the shipped policy in each of `--modes` (async, the default,
-and frontier, which waits for each round's probes). Writes bench/results/bench_planner.json.
+and frontier, which waits for each round's probes; add `exact` to compare every mode's distances
+with one-node-at-a-time Dijkstra). Writes bench/results/bench_planner.json.
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ def main() -> None:
     agent, _ = load_policy(a.ckpt)
     out = {}
     for name in a.layouts:
+        dists = {}
         layout = load_layout(name)
         sims = AntGoalSims(layout, 1)
         sims.seed([0])
@@ -56,15 +58,25 @@ def main() -> None:
             wall = time.perf_counter() - t0
             runner.close()
             rate = runner.env_steps / wall
+            dists[mode] = dp.archive_view(res, layout)[0]
             r = out.setdefault(name, {})[mode] = {**ceil,
                 "wall_s": wall, "probes": res["probes"], "probes_per_s": res["probes"] / wall,
                 "env_steps": runner.env_steps, "env_steps_per_s": rate,
                 "mean_busy_slots": runner.env_steps / runner.step_calls,
-                "reached": int(np.isfinite(dp.archive_view(res, layout)[0]).sum()),
+                "reached": int(np.isfinite(dists[mode]).sum()),
                 "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
             print(f"| {name} | {mode} | {wall:.1f} s | {r['probes']} ({r['probes_per_s']:.0f}/s) | "
                   f"{r['mean_busy_slots']:.0f} | {rate:,.0f} | {ceil['vector_env_2threads']:,.0f} | "
                   f"{r['fraction_of_ceiling']:.2f} |", flush=True)
+        if "exact" in dists:
+            for mode, d in dists.items():
+                both = np.isfinite(d) & np.isfinite(dists["exact"])
+                diff = d[both] - dists["exact"][both]
+                out[name][mode]["vs_exact"] = {"reached_by_both": int(both.sum()),
+                                               "mean_abs_diff_m": float(np.abs(diff).mean()),
+                                               "max_abs_diff_m": float(np.abs(diff).max()),
+                                               "mean_rel_diff": float((diff / np.maximum(dists["exact"][both], 1e-9)).mean())}
+                print(f"{name} {mode} vs exact: {out[name][mode]['vs_exact']}")
     atomic_write(ROOT / "bench" / "results" / "bench_planner.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
 

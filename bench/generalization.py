@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 
 from envs import load_layout  # noqa: E402
 from envs.generate import generate_layout  # noqa: E402
-from envs.ground_truth import reachable_cells  # noqa: E402
+from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 
@@ -38,6 +38,10 @@ class Args:
     num_evals: int = 2
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
+
+
+def pct(a: int, b: int) -> str:
+    return f"{100 * a / max(b, 1):.0f}%"
 
 
 def sh(*cmd: str) -> None:
@@ -72,10 +76,13 @@ def main() -> None:
            "--figures", str(work))
         row = json.loads(metrics.read_text())[layout.name]["GCRL + Dijkstra"]
         p = json.loads(plan.read_text())
-        reach = reachable_cells(layout)
+        reach, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
         mapped = sum(c["reached"] and reach[tuple(c["index"])] for c in p["cells"])
+        mapped_slim = sum(c["reached"] and slim[tuple(c["index"])] for c in p["cells"])
         rows[name] = {"cells": int(reach.size), "reachable_cells": int(reach.sum()), "mapped_reachable": int(mapped),
                       "mapped_cells": int(p["reached_cells"]), "coverage_of_reachable": row["coverage_of_reachable"],
+                      "reachable_cells_slim": int(slim.sum()), "mapped_reachable_slim": int(mapped_slim),
+                      "coverage_of_reachable_slim": row["coverage_of_reachable_slim"],
                       "dem": row["dem"], "planning_time_s": plan_time, "probes": p["probes"],
                       "episode_length": layout.episode_length, "num_evals": args.num_evals,
                       "eval_time_s": row["wall_time_s"]}
@@ -84,13 +91,19 @@ def main() -> None:
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps({"ckpt": args.ckpt, "mazes": rows}, indent=2)))
     lines = ["# Generalization: new mazes by re-planning only", "",
              f"Policy `{args.ckpt}` (trained on the open floor only); `python bench/generalization.py`. "
-             f"Corrected coverage over {args.num_evals} evaluations per cell.", "",
+             f"Corrected coverage over {args.num_evals} evaluations per cell. Reachable cells are judged from "
+             f"the geometry for the ant's measured radius, {ANT_BODY_RADIUS} m with its legs "
+             f"(`bench/wall_clearance.py`), and, in brackets, for a slim {SLIM_BODY_RADIUS} m body (torso and "
+             "hips), which admits cells closer to walls than the ant reaches.", "",
              "| maze | cells | reachable | mapped (of reachable) | corrected coverage of reachable | DEM (m) | planning (s) |",
              "|---|---|---|---|---|---|---|"]
     for name, r in rows.items():
-        lines.append(f"| {name} | {r['cells']} | {r['reachable_cells']} | {r['mapped_reachable']} "
-                     f"({100 * r['mapped_reachable'] / max(r['reachable_cells'], 1):.0f}%) | "
-                     f"{100 * r['coverage_of_reachable']:.1f}% | {r['dem']:.2f} | {r['planning_time_s']:.0f} |")
+        lines.append(f"| {name} | {r['cells']} | {r['reachable_cells']} ({r['reachable_cells_slim']}) | "
+                     f"{r['mapped_reachable']} ({r['mapped_reachable_slim']}): "
+                     f"{pct(r['mapped_reachable'], r['reachable_cells'])} "
+                     f"({pct(r['mapped_reachable_slim'], r['reachable_cells_slim'])}) | "
+                     f"{100 * r['coverage_of_reachable']:.1f}% ({100 * r['coverage_of_reachable_slim']:.1f}%) | "
+                     f"{r['dem']:.2f} | {r['planning_time_s']:.0f} |")
     atomic_write(out.with_suffix(".md"), lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
     print(f"-> {out}, {out.with_suffix('.md')}")
 

@@ -13,10 +13,13 @@ import numpy as np
 from envs.layout import Layout
 
 # The ant's radius, legs included: how close its torso centre gets to a wall face. Measured with
-# bench/wall_clearance.py (README, "Ground truth"): driven at goals on a wall, the shipped policy's
-# torso stays 0.71 / 0.90 / 1.05 m (10th / 50th / 90th percentile of the closest approach) from
-# the face, the legs against it. 0.7 m is the near end. (The torso sphere alone is 0.25 m.)
+# bench/wall_clearance.py: driven at goals on the face, the shipped policy's torso gets no closer
+# than 0.62 / 0.74 m (10th percentile / median of the closest approach), the legs against the
+# wall; goals 0.8 m from the face are reached 96% of the time, 0.5 m only 37%, 0.3 m 1%.
+# (The torso sphere alone is 0.25 m.)
 ANT_BODY_RADIUS = 0.7
+# Torso and hips only, the legs folded: the optimistic bound, reported beside the measured one.
+SLIM_BODY_RADIUS = 0.4
 
 
 def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:

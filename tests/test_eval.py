@@ -32,6 +32,10 @@ def test_metrics_on_known_results():
     expected_dem = np.mean([np.mean([0.0, np.sqrt(0.02)]), np.linalg.norm(c0 - c1), 0.0])
     assert m["dem"] == pytest.approx(expected_dem)
     assert dem_grid[1, 16] == pytest.approx(np.linalg.norm(c0 - c1))
+    # both filled cells lie in the open (the start cell, and 1.75 m from the trap's wall)
+    assert m["coverage_of_reachable"] == pytest.approx(2 / m["reachable_cells"])
+    assert m["reachable_cells_slim"] > m["reachable_cells"]          # a slim body fits closer to walls
+    assert m["coverage_of_reachable_slim"] == pytest.approx(2 / m["reachable_cells_slim"])
     m_med, _, _ = ec.corrected_metrics(layout, [r.cell for r in routes], {**res, "objective": np.array(
         [[100.0, 200.0, 0.0], [50, 50, 50], [-10, 10, 500]])[:, :2]}, "median")
     assert m_med["filled_cells"] == 2
@@ -124,15 +128,15 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     path = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [3, 1], [3, 2], [3, 3]], dtype=float)[None]
     last = np.array([6])
     xy = np.array([[0.1, 0.0]])
-    wp_i, goal = ec.follow_route(path, np.array([0]), last, xy, success_radius=0.3, lookahead=2.5)
+    wp_i, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=2.5)
     assert wp_i[0] == 1                 # (0, 0) is within the success radius: passed
     assert goal[0] == 2                 # farthest waypoint within 2.5 m: (2, 0); (3, 0) is 2.9 m away
     # with a long look-ahead the corner stops it
-    _, goal = ec.follow_route(path, np.array([1]), last, xy, success_radius=0.3, lookahead=10.0)
+    _, goal = ec.follow_route(path, np.array([1]), last, xy, pass_radius=0.3, lookahead=10.0)
     assert goal[0] == 3                 # (3, 1) would cut the corner at (3, 0) by more than 0.25 m
     # past the corner the goal runs up the second leg
-    _, goal = ec.follow_route(path, np.array([4]), last, np.array([[3.0, 0.2]]), success_radius=0.3, lookahead=10.0)
+    _, goal = ec.follow_route(path, np.array([4]), last, np.array([[3.0, 0.2]]), pass_radius=0.3, lookahead=10.0)
     assert goal[0] == 6
     # plain rule: look-ahead equal to the success radius steers at the next waypoint
-    _, goal = ec.follow_route(path, np.array([0]), last, xy, success_radius=0.3, lookahead=0.3)
+    _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
