@@ -71,6 +71,12 @@ class McapLogger:
             self._writer.flush()   # ends the chunk, so a killed run keeps all but the last few messages
             self._since_flush = 0
 
+    def flush(self) -> None:
+        """End the chunk and hand it to the OS: every message logged so far survives a kill."""
+        self._writer.flush()
+        self._file.flush()
+        self._since_flush = 0
+
     def close(self) -> None:
         if self._file is not None:
             self._writer.finish()

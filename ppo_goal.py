@@ -189,6 +189,7 @@ def main() -> None:
         print(f"resuming {run_dir} at step {global_step:,} (iteration {start_iteration})")
 
     def save_checkpoint(iteration: int, global_step: int) -> None:
+        log.flush()           # the log holds every update the checkpoint counts
         save_policy(policy_path, agent, {
             "env": layout.name, "goal_radius": args.goal_radius, "success_radius": args.success_radius,
             "global_step": global_step, "reward_config": args.reward.to_dict(),

@@ -307,6 +307,7 @@ class QDRun:
     def save(self) -> None:
         """Archive first, then the state that points past it: a kill between the two resumes the
         previous iteration's state with a newer archive, which only loses offspring bookkeeping."""
+        self.log.flush()      # the log holds every iteration the checkpoint counts
         if self.extra_state is not None:
             self.state.update(self.extra_state())
         save_archive(self.archive_path, self.archive, self.meta())

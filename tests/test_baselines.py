@@ -111,6 +111,26 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     assert out.with_suffix(".md").exists()
 
 
+def test_sigterm_saves_the_run_and_its_whole_log(tiny_layout, tmp_path):
+    import signal
+    import time
+    proc = subprocess.Popen([sys.executable, "baselines/map_elites.py", "--env", str(tiny_layout), "--batch-size", "8",
+                             "--init-batch", "8", "--runs-dir", str(tmp_path), "--run-name", "me",
+                             "--checkpoint-every", "1000", "--total-env-steps", "100000000"],
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mcap = tmp_path / "me" / "metrics.mcap"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (mcap.exists() and mcap.stat().st_size > 1000):
+        time.sleep(0.5)                   # the log exists and some iterations ran (none checkpointed yet)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)      # a scheduler's stop: handled as Ctrl-C
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    _, meta = load_archive(tmp_path / "me" / "archive.safetensors")
+    iterations = [m["iteration"] for t, _, m in read_messages(mcap) if t == "qd/iteration"]
+    assert meta["iteration"] >= 1 and iterations == list(range(1, meta["iteration"] + 1))
+
+
 def test_pga_me_tiny_run_and_resume(tiny_layout, tmp_path):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--num-pg", "4", "--init-batch", "8",
               "--critic-steps", "4", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8",

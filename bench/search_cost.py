@@ -1,0 +1,100 @@
+"""What each method spent to get its archive: env steps and wall time, baselines against GCRL.
+
+    python bench/search_cost.py --runs runs/map_elites_ant_trap_0 runs/pga_me_ant_trap_0
+
+For a baseline run (its metrics.mcap, topic "qd/iteration"): the search's final archive coverage
+and the env steps and wall time at which it first reached 50%, 90% and 100% of it. For
+GCRL + Dijkstra: the shipped policy's training (its config's init_from chain, from the MCAP logs in
+results/) plus the planning time of each results/plan_<env>.json; the policy is trained once for
+every task. Writes results/search_cost.{json,md}.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from baselines.elites import load_archive  # noqa: E402
+from envs import UserError, run_cli  # noqa: E402
+from mcap_log import read_messages  # noqa: E402
+from policy import atomic_write  # noqa: E402
+
+FRACTIONS = (0.5, 0.9, 1.0)
+
+
+@dataclass
+class Args:
+    runs: tuple[str, ...] = ()
+    """baseline run folders (runs/<method>_<env>_<seed>), each with metrics.mcap and archive.safetensors"""
+    training_logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/policy_metrics.mcap")
+    """the shipped policy's training, in order (pretraining, then the fine-tune)"""
+    plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
+    out: str = "results/search_cost.json"
+
+
+def baseline_cost(run: Path) -> dict:
+    rows = [m for t, _, m in read_messages(run / "metrics.mcap") if t == "qd/iteration"]
+    if not rows:
+        raise UserError(f"{run / 'metrics.mcap'} holds no qd/iteration records (is it a baseline run folder?)")
+    _, meta = load_archive(run / "archive.safetensors")
+    final = rows[-1]["coverage"]
+    reach = {}
+    for f in FRACTIONS:
+        r = next(r for r in rows if r["coverage"] >= f * final - 1e-12)
+        reach[f"{f:g}"] = {"env_steps": r["env_steps"], "wall_time_s": r["wall_time_s"], "iteration": r["iteration"]}
+    return {"run": run.relative_to(ROOT).as_posix(), "method": meta["method"], "env": meta["env"], "iterations": rows[-1]["iteration"], "env_steps": rows[-1]["env_steps"],
+            "wall_time_s": rows[-1]["wall_time_s"], "search_coverage": final, "reached": reach}
+
+
+def training_cost(logs: tuple[str, ...]) -> dict:
+    steps = wall = 0.0
+    for log in logs:
+        msgs = [(ns, m) for t, ns, m in read_messages(ROOT / log) if t == "train/update"]
+        if not msgs:
+            raise UserError(f"{log} holds no train/update records")
+        steps += msgs[-1][1]["global_step"]
+        wall += (msgs[-1][0] - msgs[0][0]) / 1e9      # log times: first to last update
+    return {"logs": list(logs), "env_steps": int(steps), "wall_time_s": wall}
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    out = {"gcrl": {"training": training_cost(args.training_logs), "planning": {}}, "baselines": {}}
+    for p in args.plans:
+        plan = json.loads((ROOT / p).read_text())
+        out["gcrl"]["planning"][plan["env"]] = {"plan": p, "env_steps": plan["env_steps"],
+                                               "wall_time_s": plan["wall_time_s"], "reached_cells": plan["reached_cells"]}
+    for r in args.runs:
+        c = baseline_cost(ROOT / r)
+        out["baselines"][r] = c
+    tr = out["gcrl"]["training"]
+    lines = ["# What each method spent on its archive", "",
+             "Written by `python bench/search_cost.py`. Baselines: coverage of the search's own archive (before "
+             "re-evaluation) and the env steps / wall time at which it first reached 50%, 90% and 100% of its final "
+             "value. GCRL + Dijkstra: the policy is trained once, on the open floor, for every task; each task then "
+             "costs one plan. All on the same 2-core CPU.", "",
+             "| method | env | env steps | wall | search coverage | 50% of it at | 90% at | 100% at |",
+             "|---|---|---|---|---|---|---|---|"]
+    for env, p in out["gcrl"]["planning"].items():
+        lines.append(f"| GCRL + Dijkstra | {env} | {tr['env_steps'] / 1e6:.1f}M training + {p['env_steps'] / 1e6:.2f}M "
+                     f"planning | {tr['wall_time_s'] / 60:.0f} min + {p['wall_time_s']:.0f} s | "
+                     f"{p['reached_cells']} cells mapped | - | - | - |")
+    for c in out["baselines"].values():
+        at = [f"{c['reached'][f'{f:g}']['env_steps'] / 1e6:.1f}M ({c['reached'][f'{f:g}']['wall_time_s'] / 60:.0f} min)"
+              for f in FRACTIONS]
+        lines.append(f"| {c.get('method', Path(c['run']).name)} | {c.get('env', '')} | {c['env_steps'] / 1e6:.1f}M | "
+                     f"{c['wall_time_s'] / 60:.0f} min | {100 * c['search_coverage']:.1f}% | " + " | ".join(at) + " |")
+    dst = ROOT / args.out
+    atomic_write(dst, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+    atomic_write(dst.with_suffix(".md"), lambda tmp: Path(tmp).write_text("\n".join(lines) + "\n"))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    run_cli(main)
