@@ -84,39 +84,58 @@ def policy_observation(sims: AntGoalSims, idx) -> np.ndarray:
 
 def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarray, seeds,
                       transitions: bool = False) -> dict:
-    """One episode per policy, policy p in sim p (len(params) <= sims.num), all stepped together.
+    """One episode per policy (P of them, any number), run in the sims' slots, all stepped together.
 
-    Returns fitness (P,) = sum of the task reward until the episode ends (a fall ends it),
-    descriptor (P, 2) = final torso xy clipped to the bounds, env_steps; with `transitions`, also
-    obs, action, reward, next_obs (n, ...) and terminated (n,) of every step taken.
+    When a slot's episode ends (a fall, or the episode length), the slot starts the next policy's
+    episode at once, so the batch stays full while policies fall at different times (random
+    policies fall after ~70 of 250 steps). Each episode starts from `mj_resetData` with its own
+    seed, so a policy's result does not depend on its slot or the order.
+    Returns fitness (P,) = sum of the task reward until the episode ends, descriptor (P, 2) =
+    final torso xy clipped to the bounds, env_steps; with `transitions`, also obs, action, reward,
+    next_obs (n, ...) and terminated (n,) of every step taken.
     """
-    P = len(params)
-    if P > sims.num:
-        raise ValueError(f"{P} policies but only {sims.num} sims")
-    idx = np.arange(P)
-    sims.seed(list(seeds), idx)
-    sims.reset(idx)
+    P, S = len(params), sims.num
+    seeds = list(seeds)
     weights = torch.as_tensor(np.asarray(params, dtype=np.float32))
-    fitness = np.zeros(P)
-    alive = np.ones(P, dtype=bool)
+    fitness, descriptor = np.zeros(P), np.zeros((P, 2))
+    slot_policy = np.full(S, -1)             # -1: the slot is idle
+    # each slot's weights, copied in once per episode: gathering (S, D) rows on every step would copy
+    # ~20 MB (256 policies of 21k parameters) per step, a quarter of the step's time
+    slot_weights = torch.zeros(S, weights.shape[1])
+    obs = np.zeros((S, POLICY_OBS_DIM))
+    queued = iter(range(P))
     env_steps = 0
     buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
-    obs = policy_observation(sims, idx)
-    for _ in range(sims.max_episode_steps):
-        a = np.flatnonzero(alive)
-        if not len(a):
-            break
-        action = policies.act(weights[a], obs[a])
-        _, _, term, _, info = sims.step(action, a)
+
+    def start(slots: np.ndarray) -> None:
+        pols = [p for _, p in zip(slots, queued)]
+        slots = slots[:len(pols)]
+        if len(pols):
+            slot_policy[slots] = pols
+            slot_weights[torch.as_tensor(slots)] = weights[pols]
+            sims.seed([seeds[p] for p in pols], slots)
+            sims.reset(slots)
+            obs[slots] = policy_observation(sims, slots)
+
+    start(np.arange(S))
+    while (slot_policy >= 0).any():
+        a = np.flatnonzero(slot_policy >= 0)
+        p = slot_policy[a]
+        action = policies.act(slot_weights if len(a) == S else slot_weights[torch.as_tensor(a)], obs[a])
+        _, _, term, trunc, info = sims.step(action, a)
         next_obs = policy_observation(sims, a)
-        fitness[a] += info["task_reward"]
+        fitness[p] += info["task_reward"]
         env_steps += len(a)
         if transitions:
             for k, v in zip(buf, (obs[a], action, info["task_reward"], next_obs, term)):
                 buf[k].append(v)
         obs[a] = next_obs
-        alive[a[term]] = False
-    out = {"fitness": fitness, "descriptor": sims.layout.clip_to_bounds(sims.xy(idx)), "env_steps": env_steps}
+        ended = term | trunc
+        if ended.any():
+            descriptor[p[ended]] = info["descriptor"][ended]
+            slot_policy[a[ended]] = -1
+            start(a[ended])
+    out = {"fitness": fitness, "descriptor": descriptor, "env_steps": env_steps}
     if transitions:
         out.update({k: np.concatenate(v) for k, v in buf.items()})
     return out
@@ -197,6 +216,8 @@ class QDArgs:
     hidden: tuple[int, ...] = (128, 128)
     init_batch: int = 256
     """random policies evaluated first"""
+    slots: int = 128
+    """sims stepped together; a slot whose episode ends starts the next offspring's at once"""
     nthread: int = 2
     torch_threads: int = 1
     checkpoint_every: int = 10
@@ -212,7 +233,7 @@ class QDRun:
     def __init__(self, method: str, args: QDArgs, emitter_batch: int | None = None):
         from ribs.archives import GridArchive
         from ribs.emitters import IsoLineEmitter
-        for name in ("total_env_steps", "batch_size", "init_batch", "nthread", "checkpoint_every"):
+        for name in ("total_env_steps", "batch_size", "init_batch", "slots", "nthread", "checkpoint_every"):
             if getattr(args, name) < 1:
                 raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
         self.method, self.args = method, args
@@ -236,7 +257,7 @@ class QDRun:
         self.emitter = IsoLineEmitter(self.archive, iso_sigma=args.iso_sigma, line_sigma=args.line_sigma,
                                       initial_solutions=self.policies.init(args.init_batch, self.rng),
                                       batch_size=emitter_batch or args.batch_size, seed=args.seed + 1)
-        self.sims = AntGoalSims(L, max(args.batch_size, args.init_batch), nthread=args.nthread)
+        self.sims = AntGoalSims(L, min(args.slots, max(args.batch_size, args.init_batch)), nthread=args.nthread)
         self.iteration, self.env_steps, self.wall = 0, 0, 0.0
         self.state: dict = {}   # method extras (PGA-ME: critic, actor, replay buffer), from `extra_state()`
         self.extra_state = None
@@ -269,13 +290,9 @@ class QDRun:
         return self.env_steps >= self.args.total_env_steps
 
     def evaluate(self, params: np.ndarray, transitions: bool = False) -> dict:
-        """Evaluate offspring (n, D) in chunks of the sims' size; adds their env steps to the budget."""
-        outs = []
-        for lo in range(0, len(params), self.sims.num):
-            chunk = params[lo:lo + self.sims.num]
-            seeds = self.rng.integers(2**31, size=len(chunk))
-            outs.append(evaluate_policies(self.sims, self.policies, chunk, seeds, transitions))
-        res = {k: (sum(o[k] for o in outs) if k == "env_steps" else np.concatenate([o[k] for o in outs])) for k in outs[0]}
+        """Evaluate offspring (n, D), one episode each; adds their env steps to the budget."""
+        res = evaluate_policies(self.sims, self.policies, params, self.rng.integers(2**31, size=len(params)),
+                                transitions)
         self.env_steps += res["env_steps"]
         self.bar.update(res["env_steps"])
         return res

@@ -1,12 +1,12 @@
 """Baselines' rollout throughput: evaluations/s of the batched multi-policy rollout against the ceiling.
 
-    python bench/bench_baselines.py [--layouts ant_trap --batch 256 --rounds 3]
+    python bench/bench_baselines.py [--layouts ant_trap --batch 256 --slots 128 --rounds 3]
 
 In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
 bench_env.py), then `evaluate_policies` of `batch` different 128-128 MLP policies (one episode
-each, one batched matrix product per layer per step), `rounds` times. The ceiling steps every env
-every step; a rollout steps only the live ones (a fallen ant's episode ends), so the fraction
-compares env steps per second. Writes bench/results/bench_baselines.json.
+each, one batched matrix product per layer per step) in `slots` sims, `rounds` times. A fallen
+ant's episode ends and its slot starts the next policy's; `--slots` equal to `--batch` runs all
+at once, so the batch thins out as ants fall. The fraction compares env steps per second. Writes bench/results/bench_baselines.json.
 """
 from __future__ import annotations
 
@@ -32,6 +32,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layouts", nargs="+", default=["ant_trap"])
     ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--slots", type=int, default=128)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--seconds", type=float, default=3.0)
     a = ap.parse_args()
@@ -41,7 +42,7 @@ def main() -> None:
     for name in a.layouts:
         layout = load_layout(name)
         ceil = ceilings(layout, a.seconds)
-        sims = AntGoalSims(layout, a.batch, nthread=2)
+        sims = AntGoalSims(layout, min(a.slots, a.batch), nthread=2)
         steps, t0 = 0, time.perf_counter()
         for r in range(a.rounds):
             res = evaluate_policies(sims, policies, policies.init(a.batch, rng), seeds=range(r * a.batch, (r + 1) * a.batch))
@@ -49,12 +50,12 @@ def main() -> None:
         wall = time.perf_counter() - t0
         sims.close()
         evals = a.batch * a.rounds
-        out[name] = {"policies_per_batch": a.batch, "evaluations": evals, "wall_s": wall,
+        out[name] = {"policies_per_batch": a.batch, "slots": min(a.slots, a.batch), "evaluations": evals, "wall_s": wall,
                      "evaluations_per_s": evals / wall, "env_steps": steps, "env_steps_per_s": steps / wall,
                      "mean_episode_steps": steps / evals, **ceil,
                      "fraction_of_ceiling": steps / wall / ceil["vector_env_2threads"]}
         r = out[name]
-        print(f"| {name} | {a.batch} | {r['evaluations_per_s']:.1f} | {r['mean_episode_steps']:.0f} | "
+        print(f"| {name} | {a.batch} | {r['slots']} | {r['evaluations_per_s']:.1f} | {r['mean_episode_steps']:.0f} | "
               f"{r['env_steps_per_s']:,.0f} | {ceil['vector_env_2threads']:,.0f} | {r['fraction_of_ceiling']:.2f} |",
               flush=True)
     atomic_write(ROOT / "bench" / "results" / "bench_baselines.json",

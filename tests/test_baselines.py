@@ -62,6 +62,19 @@ def test_policy_observation_normalises_xy_by_the_bounds():
     assert obs.shape == (2, 29)
 
 
+def test_slot_refill_gives_each_policy_the_same_episode(tiny_layout):
+    """6 policies in 6 sims at once, or 2 sims refilled as episodes end: the same results."""
+    layout = load_layout(str(tiny_layout))
+    pol = MLPPolicies()
+    params = pol.init(6, np.random.default_rng(2))
+    params[:3] *= 40.0                     # large weights: these fall early, so slots end at different times
+    wide = evaluate_policies(AntGoalSims(layout, 6), pol, params, seeds=range(6))
+    narrow = evaluate_policies(AntGoalSims(layout, 2), pol, params, seeds=range(6))
+    np.testing.assert_allclose(narrow["fitness"], wide["fitness"], rtol=1e-5)
+    np.testing.assert_allclose(narrow["descriptor"], wide["descriptor"], rtol=1e-5)
+    assert narrow["env_steps"] == wide["env_steps"]
+
+
 def test_training_rollout_and_corrected_eval_agree(tiny_layout):
     """An elite scored during the search and re-evaluated by eval_corrected runs the same episode."""
     layout = load_layout(str(tiny_layout))
