@@ -1,6 +1,6 @@
 """What each method spent to get its archive: env steps and wall time, baselines against GCRL.
 
-    python bench/search_cost.py --runs runs/map_elites_ant_trap_0 runs/pga_me_ant_trap_0
+    python bench/search_cost.py --runs results/baselines/*_0
 
 For a baseline run (its metrics.mcap, topic "qd/iteration"): the search's final archive coverage
 and the env steps and wall time at which it first reached 50%, 90% and 100% of it. For
@@ -69,7 +69,8 @@ def main() -> None:
     for p in args.plans:
         plan = json.loads((ROOT / p).read_text())
         out["gcrl"]["planning"][plan["env"]] = {"plan": p, "env_steps": plan["env_steps"],
-                                               "wall_time_s": plan["wall_time_s"], "reached_cells": plan["reached_cells"]}
+                                               "wall_time_s": plan["wall_time_s"], "reached_cells": plan["reached_cells"],
+                                               "cells": len(plan["cells"])}
     for r in args.runs:
         c = baseline_cost(ROOT / r)
         out["baselines"][r] = c
@@ -84,7 +85,7 @@ def main() -> None:
     for env, p in out["gcrl"]["planning"].items():
         lines.append(f"| GCRL + Dijkstra | {env} | {tr['env_steps'] / 1e6:.1f}M training + {p['env_steps'] / 1e6:.2f}M "
                      f"planning | {tr['wall_time_s'] / 60:.0f} min + {p['wall_time_s']:.0f} s | "
-                     f"{p['reached_cells']} cells mapped | - | - | - |")
+                     f"{p['reached_cells']} of {p['cells']} cells mapped | - | - | - |")
     for c in out["baselines"].values():
         at = [f"{c['reached'][f'{f:g}']['env_steps'] / 1e6:.1f}M ({c['reached'][f'{f:g}']['wall_time_s'] / 60:.0f} min)"
               for f in FRACTIONS]
