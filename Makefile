@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench report reproduce install clean
+.PHONY: demo test bench report reproduce baselines install clean
 
 $(STAMP): requirements.txt
 	$(PY) -m venv $(VENV)
@@ -35,3 +35,12 @@ reproduce: $(STAMP)
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 3
 	$(BIN)/python report.py
+
+# the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)
+baselines: $(STAMP)
+	$(BIN)/python baselines/map_elites.py --env ant_trap --total-env-steps 10000000
+	$(BIN)/python baselines/pga_me.py --env ant_trap --total-env-steps 5000000
+	$(BIN)/python baselines/map_elites.py --env ant_maze --total-env-steps 5000000 --batch-size 64 --init-batch 128
+	$(BIN)/python baselines/pga_me.py --env ant_maze --total-env-steps 2500000 --batch-size 64 --num-pg 32 --init-batch 128
+	for r in map_elites_ant_trap_0 pga_me_ant_trap_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors; done
+	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3; done
