@@ -97,9 +97,10 @@ def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.nda
     final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
     `pass_radius`; the last one stays the goal) and the index of the goal to hand the policy: the
     farthest waypoint within `lookahead` metres such that every waypoint before it lies within
-    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant steers at a point ahead and
-    keeps its speed; at a turn the goal stays at the corner, so the ant does not clip the wall the
-    path bends around (the planner knows no walls, only that the path's edges were walkable).
+    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant
+    steers at a point ahead and keeps its speed; at a turn the goal stays at the corner, so the ant
+    does not clip the wall the path bends around (the planner knows no walls, only that the path's
+    edges were walkable).
     """
     rows = np.arange(len(wp_i))
     wp_i = wp_i.copy()

@@ -13,6 +13,7 @@
 """
 from __future__ import annotations
 
+import itertools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -108,7 +109,7 @@ def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarr
     buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
 
     def start(slots: np.ndarray) -> None:
-        pols = [p for _, p in zip(slots, queued)]
+        pols = list(itertools.islice(queued, len(slots)))
         slots = slots[:len(pols)]
         if len(pols):
             slot_policy[slots] = pols

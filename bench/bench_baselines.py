@@ -6,7 +6,8 @@ In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, rando
 bench_env.py), then `evaluate_policies` of `batch` different 128-128 MLP policies (one episode
 each, one batched matrix product per layer per step) in `slots` sims, `rounds` times. A fallen
 ant's episode ends and its slot starts the next policy's; `--slots` equal to `--batch` runs all
-at once, so the batch thins out as ants fall. The fraction compares env steps per second. Writes bench/results/bench_baselines.json.
+at once, so the batch thins out as ants fall. The fraction compares env steps per second.
+Writes bench/results/bench_baselines.json.
 """
 from __future__ import annotations
 

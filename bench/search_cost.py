@@ -48,8 +48,10 @@ def baseline_cost(run: Path) -> dict:
     for f in FRACTIONS:
         r = next(r for r in rows if r["coverage"] >= f * final - 1e-12)
         reach[f"{f:g}"] = {"env_steps": r["env_steps"], "wall_time_s": r["wall_time_s"], "iteration": r["iteration"]}
-    return {"run": run.relative_to(ROOT).as_posix(), "method": meta["method"], "env": meta["env"], "iterations": rows[-1]["iteration"], "env_steps": rows[-1]["env_steps"],
-            "wall_time_s": rows[-1]["wall_time_s"], "search_coverage": final, "reached": reach}
+    last = rows[-1]
+    return {"run": run.relative_to(ROOT).as_posix(), "method": meta["method"], "env": meta["env"],
+            "iterations": last["iteration"], "env_steps": last["env_steps"], "wall_time_s": last["wall_time_s"],
+            "search_coverage": final, "reached": reach}
 
 
 def training_cost(logs: tuple[str, ...]) -> dict:
@@ -72,8 +74,7 @@ def main() -> None:
                                                "wall_time_s": plan["wall_time_s"], "reached_cells": plan["reached_cells"],
                                                "cells": len(plan["cells"])}
     for r in args.runs:
-        c = baseline_cost(ROOT / r)
-        out["baselines"][r] = c
+        out["baselines"][r] = baseline_cost(ROOT / r)
     tr = out["gcrl"]["training"]
     lines = ["# What each method spent on its archive", "",
              "Written by `python bench/search_cost.py`. Baselines: coverage of the search's own archive (before "
@@ -89,7 +90,7 @@ def main() -> None:
     for c in out["baselines"].values():
         at = [f"{c['reached'][f'{f:g}']['env_steps'] / 1e6:.1f}M ({c['reached'][f'{f:g}']['wall_time_s'] / 60:.0f} min)"
               for f in FRACTIONS]
-        lines.append(f"| {c.get('method', Path(c['run']).name)} | {c.get('env', '')} | {c['env_steps'] / 1e6:.1f}M | "
+        lines.append(f"| {c['method']} | {c['env']} | {c['env_steps'] / 1e6:.1f}M | "
                      f"{c['wall_time_s'] / 60:.0f} min | {100 * c['search_coverage']:.1f}% | " + " | ".join(at) + " |")
     dst = ROOT / args.out
     atomic_write(dst, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
