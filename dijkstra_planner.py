@@ -3,12 +3,22 @@
     python dijkstra_planner.py --ckpt results/policy.safetensors --env ant_trap
     python dijkstra_planner.py --env ant_maze --mode exact        # one node popped at a time
 
-The graph is the layout's archive grid, each cell joined to its 8 neighbours with the Euclidean
-distance between cell centres as edge weight; the source is the start cell. No walls are given:
-an edge exists only if a probe succeeds. A probe restores the simulator state saved when the
-current cell was reached, sets the goal to the neighbour's centre and rolls the policy out for at
-most `probe_steps`; it succeeds if the torso comes within `success_radius` of the centre. A probe
-that improves the neighbour's distance stores its end state as the neighbour's saved state.
+The graph is the layout's archive grid, each cell joined to its 8 neighbours; the source is the
+start cell. No walls are given: an edge exists only if a probe succeeds. A probe restores the
+simulator state saved when the current cell was reached, sets the goal to the neighbour's centre
+and rolls the policy out for at most `probe_steps`; it succeeds if the torso comes within
+`success_radius` of the centre. A probe that improves the neighbour's distance stores its end state
+as the neighbour's saved state.
+
+Two departures from the paper's plain rule, both measured on the generated mazes (README, "New
+mazes"), make the plan one the ant can follow from any start:
+- reliable edges: each probe runs `trials` times, the first from the saved state itself and the
+  others from copies with the hinge angles and all velocities jittered by up to `trial_noise` and
+  the torso shifted by up to `trial_shift` m, and succeeds if at least `min_successes` trials do;
+- edge cost: the Euclidean distance between the cell centres (the paper's weight), raised to
+  `edge_speed` times the probe's time where the ant walked slower than `edge_speed`. Shortest
+  paths otherwise hug walls: among equally short paths the plan took waypoints 0.5 m from a wall
+  that a probe reached slowly from its saved state and an ant arriving along the route did not.
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -23,7 +33,7 @@ import heapq
 import json
 import time
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -52,6 +62,11 @@ class Args:
     band: float = 1.0
     """async and frontier modes: settle nodes up to this many metres beyond the smallest distance
     still possible; async with band 0 is exact Dijkstra"""
+    edge_speed: float = 0.5
+    """m/s. An edge costs max(its length, edge_speed * the time its probe's successful trials took on
+    average), in metres: an edge the ant walks slower than edge_speed (pressed along a wall, around a
+    corner it brushes) costs more than its length, so among equally short paths the plan takes the
+    one the ant walks freely. 0: the length alone (the paper's weight)"""
     margin: int = 2
     """planning cells added outside the archive bounds on every side: the world goes on past the
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
@@ -61,8 +76,18 @@ class Args:
     """epsilon (m). 0.3 rather than the policy's training radius 0.5: with 0.5 a cell whose centre lies
     inside a wall still counts as reached from beside it, and plans hug walls (measured on AntTrap:
     48% of evaluation episodes ended stuck on a wall at 0.5, 4% at 0.3)"""
+    trials: int = 3
+    """rollouts per probe: the saved state and trials - 1 jittered copies of it"""
+    min_successes: int = 2
+    """trials that must reach the neighbour for the edge to exist"""
+    trial_noise: float = 0.1
+    """jitter of the extra trials: uniform in +-trial_noise on hinge angles (rad) and on all joint
+    velocities (m/s, rad/s)"""
+    trial_shift: float = 0.3
+    """the extra trials also start with the torso moved by up to this many metres in xy (never into a
+    wall): route following hands the ant on to the next waypoint before it stands on the centre"""
     batch: int = 256
-    """sims stepped together"""
+    """sims stepped together (each trial takes one)"""
     nthread: int = 2
     seed: int = 0
     """seed of the start state's reset noise"""
@@ -78,7 +103,13 @@ class Probe:
     dst: tuple[int, int]
     success: bool = False
     steps: int = 0
+    """env steps of all its trials together"""
     end_state: np.ndarray | None = None
+    """end state of the first successful trial, kept only if the probe succeeds"""
+    trial_steps: list[int] = field(default_factory=list)
+    trial_success: list[bool] = field(default_factory=list)
+    _left: int = field(default=0, repr=False)          # trials not yet ended
+    _states: dict = field(default_factory=dict, repr=False)    # end states of successful trials
     known: bool = False
     """replayed from the journal: holds a slot for its recorded steps without simulating"""
     seq: int = -1
@@ -94,24 +125,31 @@ def _decode(s: str) -> np.ndarray:
 
 
 class ProbeRunner:
-    """Runs probes in `batch` slots of the vector env; a slot whose probe ends takes the next queued
-    probe on the next step. `submit` queues probes, `step` advances every busy slot by one env step
-    and returns the probes that ended, in slot order.
+    """Runs the trials of probes in `batch` slots of the vector env; a slot whose trial ends takes the
+    next queued trial on the next step. `submit` queues probes, `step` advances every busy slot by
+    one env step and returns the probes whose last trial ended, in slot order.
 
-    A probe replayed from the journal (`known`) holds a slot for its recorded number of steps
-    without simulating, so a resumed plan schedules, and therefore settles, exactly as the
+    A probe replayed from the journal (`known`) holds a slot per trial for its recorded number of
+    steps without simulating, so a resumed plan schedules, and therefore settles, exactly as the
     interrupted one did.
     """
 
-    def __init__(self, agent, layout: Layout, probe_steps: int, success_radius: float, batch: int, nthread: int):
+    def __init__(self, agent, layout: Layout, probe_steps: int, success_radius: float, batch: int, nthread: int,
+                 trials: int = 1, min_successes: int = 1, trial_noise: float = 0.1, trial_shift: float = 0.0,
+                 seed: int = 0):
         self.agent, self.layout, self.probe_steps = agent, layout, probe_steps
+        self.trial_noise, self.trial_shift, self.seed = trial_noise, trial_shift, seed
         self.sims = AntGoalSims(layout, batch, success_radius=success_radius,
                                 max_episode_steps=10**9, nthread=nthread)
-        self._init_slots(batch)
+        self._init_slots(batch, trials, min_successes)
 
-    def _init_slots(self, batch: int) -> None:
+    def _init_slots(self, batch: int, trials: int = 1, min_successes: int = 1) -> None:
+        if not 1 <= min_successes <= trials:
+            raise UserError(f"need 1 <= min_successes <= trials, got {min_successes} of {trials}")
+        self.trials, self.min_successes = trials, min_successes
         self.batch, self.queue, self.states = batch, deque(), {}
         self.slot_probe: list[Probe | None] = [None] * batch
+        self.slot_trial = np.zeros(batch, dtype=int)
         self.occupied = np.zeros(batch, dtype=bool)
         self.replaying = np.zeros(batch, dtype=bool)      # the slot holds a known probe
         self.replay_steps = np.zeros(batch, dtype=int)
@@ -125,15 +163,21 @@ class ProbeRunner:
     def submit(self, probes: list[Probe], states: dict) -> None:
         """Queue probes; `states[cell]` is the saved simulator state (state_size,) of each source."""
         self.states = states
-        self.queue.extend(probes)
+        for p in probes:
+            if not p.known:
+                p.trial_steps, p.trial_success = [0] * self.trials, [False] * self.trials
+            p._left = self.trials
+            self.queue.extend((p, k) for k in range(self.trials))
 
     def step(self) -> list[Probe]:
         for s in np.flatnonzero(~self.occupied)[:len(self.queue)].tolist():
-            p = self.queue.popleft()
-            self.slot_probe[s], self.slot_t[s], self.occupied[s] = p, 0, True
-            self.replaying[s], self.replay_steps[s] = p.known, p.steps
-            if not p.known:
-                self._load(s, p)
+            p, k = self.queue.popleft()
+            self.slot_probe[s], self.slot_trial[s], self.slot_t[s], self.occupied[s] = p, k, 0, True
+            self.replaying[s] = p.known
+            if p.known:
+                self.replay_steps[s] = p.trial_steps[k]
+            else:
+                self._load(s, p, k)
         busy = np.flatnonzero(self.occupied)
         real = busy[~self.replaying[busy]]
         ended = self._simulate(real) if len(real) else {}
@@ -142,16 +186,29 @@ class ProbeRunner:
         replayed = busy[self.replaying[busy] & (self.slot_t[busy] >= self.replay_steps[busy])]
         done = []
         for s in sorted([*ended, *replayed.tolist()]):
-            p = self.slot_probe[s]
+            p, k = self.slot_probe[s], int(self.slot_trial[s])
             if not p.known:
-                p.success, p.end_state = ended[s]
-                p.steps = int(self.slot_t[s])
-            done.append(p)
+                ok, state = ended[s]
+                p.trial_success[k] = bool(ok)
+                p.trial_steps[k] = int(self.slot_t[s])
+                if state is not None:
+                    p._states[k] = state
             self.slot_probe[s], self.occupied[s] = None, False
+            p._left -= 1
+            if p._left == 0:
+                if not p.known:
+                    p.steps = sum(p.trial_steps)
+                    p.success = sum(p.trial_success) >= self.min_successes
+                    p.end_state = p._states[min(p._states)] if p.success else None
+                    p._states = {}
+                done.append(p)
         return done
 
-    def _load(self, slot: int, p: Probe) -> None:
+    def _load(self, slot: int, p: Probe, trial: int) -> None:
         self.sims.set_state(self.states[p.src], [slot])
+        if trial > 0:    # a fixed function of the edge and the trial, so that plans are reproducible
+            rng = np.random.default_rng([self.seed, trial, *(c + 2**16 for c in (*p.src, *p.dst))])
+            self.sims.jitter([slot], self.trial_noise, rng, self.trial_shift)
         self.sims.set_goal(self.layout.cell_center(p.dst), [slot])
 
     def _simulate(self, slots: np.ndarray) -> dict[int, tuple[bool, np.ndarray | None]]:
@@ -168,8 +225,8 @@ class ProbeRunner:
 
 
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
-         band: float = 1.0, margin: int = 0, journal_path: Path | None = None, resume: bool = False,
-         progress: bool = True) -> dict:
+         band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, step_dt: float = 0.05,
+         journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
 
     Which nodes are settled (popped) when:
@@ -177,11 +234,14 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
     - frontier: every node within `band` m of the smallest tentative distance, once every probe has ended;
     - async: whenever some node's tentative distance is within `band` of L, the smallest distance any
       unsettled node can still get: L = min(smallest tentative distance, min over pending probes of
-      dist[src] + edge weight). Probes of newly settled nodes start in the slots freed by ended ones,
-      so the batch never drains between rounds. With band 0 this is exact Dijkstra, in parallel.
-    Cells are archive indices (i, j); margin cells have indices below 0 or from nx on. Returns
-    `dist` (nx + 2m, ny + 2m) and `parent` (nx + 2m, ny + 2m, 2) indexed by (i + m, j + m),
-    the margin m, and probe counts.
+      dist[src] + edge length; an edge costs at least its length). Probes of newly settled nodes
+      start in the slots freed by ended ones, so the batch never drains between rounds. With band 0
+      this is exact Dijkstra, in parallel.
+    `edge_speed` (m/s, 0: off) raises an edge's cost to edge_speed * its probe's time (steps of
+    `step_dt` s) where that is more than its length. Cells are archive indices (i, j); margin cells
+    have indices below 0 or from nx on. Returns `dist` (nx + 2m, ny + 2m; path cost in metres, the
+    path's length where no edge was slow) and `parent` (nx + 2m, ny + 2m, 2) indexed by
+    (i + m, j + m), the margin m, and probe counts.
     """
     if mode not in ("exact", "frontier", "async"):
         raise ValueError(f"unknown mode '{mode}'")
@@ -196,7 +256,15 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         return c[0] + m, c[1] + m
 
     def weight(p: Probe) -> float:
+        """The edge's length (m): a lower bound of its cost, known before the probe runs."""
         return float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
+
+    def cost(p: Probe) -> float:
+        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow."""
+        if edge_speed <= 0:
+            return weight(p)
+        t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
+        return max(weight(p), edge_speed * float(t))
 
     states = {start: start_state}
     dist[at(start)] = 0.0
@@ -211,9 +279,14 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
                 j = json.loads(line)
             except json.JSONDecodeError:     # a line cut short by the kill
                 continue
+            trial_steps = j.get("trial_steps", [j["steps"]])
+            if len(trial_steps) != runner.trials:
+                raise UserError(f"--resume: the journal {journal_path} was written with {len(trial_steps)} "
+                                f"trial(s) per probe, this run asks for {runner.trials}; pass the same --trials")
             known[(tuple(j["src"]), tuple(j["dst"]))] = Probe(
                 tuple(j["src"]), tuple(j["dst"]), j["success"], j["steps"],
-                _decode(j["state"]) if j["success"] else None, known=True)
+                _decode(j["state"]) if j["success"] else None, trial_steps=trial_steps,
+                trial_success=j.get("trial_success", [j["success"]]), known=True)
     journal = open(journal_path, "a" if resume else "w") if journal_path is not None else None
 
     def top() -> float:
@@ -268,13 +341,14 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             if journal is not None and fresh:
                 for p in fresh:
                     journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success, "steps": p.steps,
+                                              "trial_steps": p.trial_steps, "trial_success": p.trial_success,
                                               "state": _encode(p.end_state) if p.success else None}) + "\n")
                 journal.flush()
             for p in finished:     # slot order: deterministic, so that a replay yields the same plan
                 ended.add(p.seq)
                 if not p.success or settled[at(p.dst)]:
                     continue
-                nd = dist[at(p.src)] + weight(p)
+                nd = dist[at(p.src)] + cost(p)
                 if nd < dist[at(p.dst)] - 1e-12:
                     dist[at(p.dst)], parent[at(p.dst)] = nd, p.src
                     states[p.dst] = p.end_state
@@ -370,8 +444,10 @@ def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
-    if args.probe_steps < 1 or args.batch < 1 or args.band < 0:
-        raise UserError("--probe-steps and --batch must be positive and --band non-negative")
+    if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
+                                                      args.edge_speed) < 0:
+        raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift and "
+                        "--edge-speed non-negative")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -387,12 +463,13 @@ def main() -> None:
     start_sims.reset()
     start_state = start_sims.get_state()[0]
 
-    runner = ProbeRunner(agent, layout, args.probe_steps, success_radius, args.batch, args.nthread)
+    runner = ProbeRunner(agent, layout, args.probe_steps, success_radius, args.batch, args.nthread,
+                         trials=args.trials, min_successes=args.min_successes, trial_noise=args.trial_noise,
+                         trial_shift=args.trial_shift, seed=args.seed)
     t0 = time.time()
     try:
         result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
-                      journal_path=journal,
-                      resume=args.resume)
+                      edge_speed=args.edge_speed, step_dt=runner.sims.dt, journal_path=journal, resume=args.resume)
     finally:
         runner.close()
     wall = time.time() - t0

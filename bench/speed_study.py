@@ -25,8 +25,11 @@ from policy import atomic_write  # noqa: E402
 
 @dataclass
 class Args:
-    logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/policy_metrics.mcap")
-    labels: tuple[str, ...] = ("pretraining (progress 2)", "fine-tune (progress 5)")
+    logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/study_ft_progress5_metrics.mcap",
+                             "results/study_ft_progress5_cont_metrics.mcap", "results/policy_metrics.mcap")
+    """training logs, chained: each run starts where the one before ended (a grey line)"""
+    labels: tuple[str, ...] = ("pretraining (progress 2)", "fine-tune (progress 5)", "fine-tune (progress 5, cont.)",
+                               "fine-tune (progress 10, shipped)")
     distances: tuple[str, ...] = ("0.75", "1.5", "2.5", "3")
     out: str = "results/speed_study.png"
 
@@ -49,15 +52,16 @@ def main() -> None:
                       label=f"{d} m" if k == 0 else None)
             ax_s.plot(steps, [100 * m[f"d{d}/success_rate"] for m in evals], color=f"C{j}", ls="-" if k else "--",
                       marker=".")
+        ax_v.text(steps[0] + 0.3, 0.12, label, rotation=90, fontsize=7, va="bottom", color="dimgrey")
         offset = offset + evals[-1]["global_step"]
         for ax in (ax_v, ax_s):
             ax.axvline(offset / 1e6, color="grey", lw=0.6)
     ax_v.axhline(1.2, color="k", ls=":", lw=0.8)
     ax_v.text(0.5, 1.22, "target 1.2 m/s", fontsize=8)
     ax_v.set(xlabel="env steps (M)", ylabel="mean speed toward the goal (m/s)",
-             title="speed per goal distance (dashed: " + args.labels[0] + ", solid: " + args.labels[-1] + ")")
+             title="speed per goal distance (each run from the grey line before it)")
     ax_v.title.set_fontsize(9)
-    ax_v.legend(title="goal distance", fontsize=8)
+    ax_s.legend(*ax_v.get_legend_handles_labels(), title="goal distance", fontsize=8, loc="lower right")
     ax_s.set(xlabel="env steps (M)", ylabel="success (%)", ylim=(0, 102), title="success within 200 steps")
     fig.tight_layout()
     atomic_write(ROOT / args.out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))

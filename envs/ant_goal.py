@@ -64,6 +64,9 @@ class AntGoalSims:
         self.elapsed = np.zeros(num, dtype=np.int64)
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        self._wall_geoms = frozenset(g for g in range(self.model.ngeom)
+                                     if (mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+                                     .startswith(("wall_", "box_")))
         self.nthread = max(1, int(nthread))
         self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
         # Views into each MjData, made once: every attribute access on an MjData builds a new
@@ -104,6 +107,29 @@ class AntGoalSims:
             mujoco.mj_setState(self.model, self.datas[i], states[row], STATE_SPEC)
             mujoco.mj_forward(self.model, self.datas[i])
         self.elapsed[idx] = elapsed_steps
+
+    def jitter(self, idx, scale: float, rng: np.random.Generator, shift: float = 0.0) -> None:
+        """Perturb sims `idx`: uniform noise in [-scale, scale] on the hinge angles (rad) and all joint
+        velocities, as the reset noise does at the start, and the torso moved by up to `shift` m in xy
+        (uniform in the disc). A shift that would push a geom into a wall is halved until it does not
+        (at worst dropped), so that the perturbed state is one the ant could be in."""
+        m = self.model
+        for i in self._idx(idx).tolist():
+            d, qpos, qvel = self.datas[i], self._qpos[i], self._qvel[i]
+            qpos[7:] += rng.uniform(-scale, scale, m.nq - 7)
+            qvel[:] += rng.uniform(-scale, scale, m.nv)
+            r, a = shift * np.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * np.pi)
+            xy = qpos[:2].copy()
+            for _ in range(4):
+                qpos[:2] = xy + r * np.array([np.cos(a), np.sin(a)])
+                mujoco.mj_forward(m, d)
+                if r == 0.0 or not self._touches_wall(d):
+                    break
+                r = r / 2 if r > shift / 8 else 0.0
+
+    def _touches_wall(self, d) -> bool:
+        """Any contact of the ant with a wall or box geom (the floor excluded)."""
+        return any(c.geom1 in self._wall_geoms or c.geom2 in self._wall_geoms for c in d.contact[:d.ncon])
 
     def set_goal(self, goals, idx=None) -> None:
         idx = self._idx(idx)

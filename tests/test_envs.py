@@ -231,6 +231,35 @@ def test_vector_env_state_round_trip_per_env():
     vec.close()
 
 
+def test_jitter_perturbs_joints_and_shifts_the_torso_but_never_into_a_wall():
+    """Torso next to AntTrap's closed end (x = 12.5 m face): a 1 m shift toward the wall must shrink."""
+    layout = load_layout("ant_trap")
+    sims = envs.AntGoalSims(layout, 64)
+    sims.seed(range(64))
+    sims.reset()
+    face = min(w.start[0] for w in layout.walls if w.start[0] == w.end[0] and w.start[0] > 0) - \
+        max(w.radius for w in layout.walls)
+    q0 = sims.qpos()
+    q0[:, 0] = face - 1.1          # legs just clear of the wall
+    for i in range(64):
+        sims._qpos[i][:] = q0[i]
+        mujoco.mj_forward(sims.model, sims.datas[i])
+    assert not any(sims._touches_wall(d) for d in sims.datas)
+    v0 = sims.qvel()
+    sims.jitter(range(64), 0.1, np.random.default_rng(0), shift=1.0)
+    q, v = sims.qpos(), sims.qvel()
+    moved = np.linalg.norm(q[:, :2] - q0[:, :2], axis=1)
+    assert (moved <= 1.0 + 1e-9).all() and (moved > 0).any()
+    assert not any(sims._touches_wall(d) for d in sims.datas)
+    hinge = np.abs(q[:, 7:] - q0[:, 7:])
+    assert (hinge <= 0.1 + 1e-9).all() and hinge.max() > 0.05
+    assert (np.abs(v - v0) <= 0.1 + 1e-9).all() and np.abs(v - v0).max() > 0.05
+    np.testing.assert_array_equal(q[:, 2:7], q0[:, 2:7])     # height and heading kept
+    # toward the wall (x up) a 1 m shift would cross the face: those shifts were cut short
+    assert (q[:, 0] < face - 0.2).all()
+    sims.close()
+
+
 # --- descriptor and task rewards ----------------------------------------------------------------
 @pytest.mark.parametrize("name", ["ant_trap", "ant_maze"])
 def test_descriptor_is_torso_xy_clipped_to_bounds(name):

@@ -42,13 +42,14 @@ def free_edge(layout, u, v):
 
 class StraightLineRunner(dp.ProbeRunner):
     """Stand-in physics for ProbeRunner's slots: the torso moves straight to the goal unless a wall is
-    in the way; a probe takes `steps(probe)` env steps (10 unless told)."""
+    in the way; a trial takes `steps(probe)` env steps (10 unless told). On a `fragile` edge only the
+    first trial (the unjittered saved state) succeeds."""
 
-    def __init__(self, layout, batch=64, steps=lambda p: 10):
-        self.layout, self.calls, self.probe_len = layout, 0, steps
-        self._init_slots(batch)
+    def __init__(self, layout, batch=64, steps=lambda p: 10, trials=1, min_successes=1, fragile=lambda p: False):
+        self.layout, self.calls, self.probe_len, self.fragile = layout, 0, steps, fragile
+        self._init_slots(batch, trials, min_successes)
 
-    def _load(self, slot, p):
+    def _load(self, slot, p, trial):
         self.calls += 1
 
     def _simulate(self, slots):
@@ -57,7 +58,8 @@ class StraightLineRunner(dp.ProbeRunner):
         for s in slots.tolist():
             p = self.slot_probe[s]
             if self.slot_t[s] + 1 >= self.probe_len(p):
-                out[s] = (free_edge(self.layout, p.src, p.dst), np.array([*self.layout.cell_center(p.dst)]))
+                ok = free_edge(self.layout, p.src, p.dst) and (self.slot_trial[s] == 0 or not self.fragile(p))
+                out[s] = (ok, np.array([*self.layout.cell_center(p.dst)]) if ok else None)
         return out
 
 
@@ -136,20 +138,69 @@ def test_frontier_mode_probes_in_large_batches_and_async_keeps_slots_busy():
     assert runners["async"].step_calls < runners["frontier"].step_calls < runners["exact"].step_calls
 
 
-@pytest.mark.parametrize("mode", ["async", "frontier"])
-def test_resume_replays_journal_and_yields_same_plan(tmp_path, mode):
+def test_edge_speed_costs_slow_edges_by_their_time():
+    """With edge_speed, an edge costs max(length, edge_speed * probe time): exact Dijkstra's distances
+    equal networkx's on the true graph with those costs, and routes bend around the slow edges."""
+    layout = small_layout()
+
+    def steps(p):       # edges into the column x in [2, 3) are walked at a crawl
+        return 80 if p.dst[0] == 2 else 10
+    res = dp.plan(layout, StraightLineRunner(layout, steps=steps), np.zeros(2), mode="async", band=0.0,
+                  edge_speed=0.5, step_dt=0.05, progress=False)
+    dg = nx.DiGraph()         # directed: an edge's cost depends on its destination
+    for u, v in truth_graph(layout).edges():
+        for a, b in ((u, v), (v, u)):
+            length = float(np.linalg.norm(layout.cell_center(a) - layout.cell_center(b)))
+            dg.add_edge(a, b, weight=max(length, 0.5 * (80 if b[0] == 2 else 10) * 0.05))
+    truth = nx.single_source_dijkstra_path_length(dg, (0, 0))
+    for c, d in truth.items():
+        assert res["dist"][c] == pytest.approx(d, abs=1e-9), c
+    plain = dp.plan(layout, StraightLineRunner(layout, steps=steps), np.zeros(2), band=0.0, progress=False)
+    assert res["dist"][2, 4] > plain["dist"][2, 4] + 0.5      # only reached through the slow column
+    assert (res["dist"][np.isfinite(plain["dist"])] >= plain["dist"][np.isfinite(plain["dist"])] - 1e-9).all()
+
+
+def into_last_column(p):
+    return p.dst[0] == 5
+
+
+def test_an_edge_needs_min_successes_of_its_trials():
+    """Edges into the last column succeed only from the unjittered saved state: one trial keeps them,
+    two successes out of three drop them, and every other cell keeps its distance."""
+    layout = small_layout()
+    one = dp.plan(layout, StraightLineRunner(layout, fragile=into_last_column), np.zeros(2), progress=False)
+    robust_runner = StraightLineRunner(layout, trials=3, min_successes=2, fragile=into_last_column)
+    robust = dp.plan(layout, robust_runner, np.zeros(2), progress=False)
+    lenient = dp.plan(layout, StraightLineRunner(layout, trials=3, min_successes=1, fragile=into_last_column),
+                      np.zeros(2), progress=False)
+    assert np.isfinite(one["dist"][5]).any() and np.isfinite(lenient["dist"][5]).any()
+    assert not np.isfinite(robust["dist"][5]).any()
+    np.testing.assert_array_equal(robust["dist"][:5], one["dist"][:5])
+    assert robust_runner.calls == 3 * robust["probes"]      # every probe ran all its trials
+    with pytest.raises(dp.UserError, match="min_successes"):
+        StraightLineRunner(layout, trials=2, min_successes=3)
+
+
+@pytest.mark.parametrize("mode, trials", [("async", 1), ("frontier", 1), ("async", 3)])
+def test_resume_replays_journal_and_yields_same_plan(tmp_path, mode, trials):
     layout = small_layout()
     journal = tmp_path / "j.jsonl"
-    full = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode=mode, journal_path=journal,
-                   progress=False)
+
+    def runner_():
+        return StraightLineRunner(layout, steps=uneven, trials=trials, min_successes=min(2, trials),
+                                  fragile=into_last_column)
+    full = dp.plan(layout, runner_(), np.zeros(2), mode=mode, journal_path=journal, progress=False)
     lines = journal.read_text().splitlines()
     journal.write_text("\n".join(lines[: len(lines) // 2]) + "\n" + lines[len(lines) // 2][:17])  # cut mid-line
-    runner = StraightLineRunner(layout, steps=uneven)
+    runner = runner_()
     resumed = dp.plan(layout, runner, np.zeros(2), mode=mode, journal_path=journal, resume=True, progress=False)
     np.testing.assert_array_equal(full["dist"], resumed["dist"])
     np.testing.assert_array_equal(full["parent"], resumed["parent"])
-    assert 0 < runner.calls < full["probes"]
+    assert 0 < runner.calls < trials * full["probes"]
     assert resumed["probes_replayed"] > 0
+    other = StraightLineRunner(layout, trials=trials + 1)
+    with pytest.raises(dp.UserError, match="--trials"):
+        dp.plan(layout, other, np.zeros(2), mode=mode, journal_path=journal, resume=True, progress=False)
 
 
 def test_plan_json_lists_every_cell_with_paths():
