@@ -108,10 +108,13 @@ def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarr
     env_steps = 0
     buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
 
+    live_weights: list = [None, None]        # (live slots, their weights): gathered again only when either changes
+
     def start(slots: np.ndarray) -> None:
         pols = list(itertools.islice(queued, len(slots)))
         slots = slots[:len(pols)]
         if len(pols):
+            live_weights[0] = None
             slot_policy[slots] = pols
             slot_weights[torch.as_tensor(slots)] = weights[pols]
             sims.seed([seeds[p] for p in pols], slots)
@@ -122,7 +125,13 @@ def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarr
     while (slot_policy >= 0).any():
         a = np.flatnonzero(slot_policy >= 0)
         p = slot_policy[a]
-        action = policies.act(slot_weights if len(a) == S else slot_weights[torch.as_tensor(a)], obs[a])
+        if len(a) == S:
+            w = slot_weights
+        else:     # the queue is empty and slots go idle: the live set changes only when an episode ends
+            if live_weights[0] is None or not np.array_equal(live_weights[0], a):
+                live_weights[:] = a, slot_weights[torch.as_tensor(a)]
+            w = live_weights[1]
+        action = policies.act(w, obs[a])
         _, _, term, trunc, info = sims.step(action, a)
         next_obs = policy_observation(sims, a)
         fitness[p] += info["task_reward"]

@@ -25,11 +25,11 @@ from policy import atomic_write  # noqa: E402
 
 @dataclass
 class Args:
-    logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/study_ft_progress5_metrics.mcap",
-                             "results/study_ft_progress5_cont_metrics.mcap", "results/policy_metrics.mcap")
+    logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/policy_metrics.mcap",
+                             "results/study_ft_progress5_cont_metrics.mcap", "results/study_ft_progress10_metrics.mcap")
     """training logs, chained: each run starts where the one before ended (a grey line)"""
-    labels: tuple[str, ...] = ("pretraining (progress 2)", "fine-tune (progress 5)", "fine-tune (progress 5, cont.)",
-                               "fine-tune (progress 10, shipped)")
+    labels: tuple[str, ...] = ("pretraining (progress 2)", "fine-tune (progress 5, shipped)",
+                               "fine-tune (progress 5, cont.)", "fine-tune (progress 10)")
     distances: tuple[str, ...] = ("0.75", "1.5", "2.5", "3")
     out: str = "results/speed_study.png"
 

@@ -252,8 +252,8 @@ def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
     sims = AntGoalSims(layout, 1)
     sims.seed([0])
     sims.reset()
-    runner = dp.ProbeRunner(agent, layout, 100, 0.3, 64, 2)
-    res = dp.plan(layout, runner, sims.get_state()[0], margin=2, progress=False)
+    runner = dp.ProbeRunner(agent, layout, 100, 0.3, 64, 2, trials=3, min_successes=2, trial_shift=0.3)
+    res = dp.plan(layout, runner, sims.get_state()[0], margin=2, edge_speed=0.5, progress=False)
     runner.close()
     dist, _ = dp.archive_view(res, layout)
     assert np.isfinite(dist).sum() >= 30        # out of the U through x < 0 and around it
