@@ -111,7 +111,7 @@ class Probe:
     _left: int = field(default=0, repr=False)          # trials not yet ended
     _states: dict = field(default_factory=dict, repr=False)    # end states of successful trials
     known: bool = False
-    """replayed from the journal: holds a slot for its recorded steps without simulating"""
+    """replayed from the journal: holds a slot per trial for its recorded steps without simulating"""
     seq: int = -1
     """submission number within a plan"""
 
