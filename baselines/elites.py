@@ -75,12 +75,19 @@ class MLPPolicies:
         return a[:, 0].double().numpy()
 
 
-def policy_observation(sims: AntGoalSims, idx) -> np.ndarray:
-    """(n, 29): torso xy scaled to [-1, 1] over the archive bounds, qpos[2:], qvel."""
-    qpos, qvel = sims.qpos(idx), sims.qvel(idx)
+def policy_observation(sims: AntGoalSims, idx, step_obs: np.ndarray | None = None,
+                       xy: np.ndarray | None = None) -> np.ndarray:
+    """(n, 29): torso xy scaled to [-1, 1] over the archive bounds, qpos[2:], qvel.
+
+    After a step, pass its goal-relative observation `step_obs` (n, 29) and `info["xy"]` (n, 2):
+    they hold the same qpos[2:] and qvel, so the sims' state is not read again."""
+    if step_obs is None:
+        qpos, qvel = sims.qpos(idx), sims.qvel(idx)
+        xy, rest = qpos[:, :2], np.concatenate([qpos[:, 2:], qvel], axis=1)
+    else:
+        rest = step_obs[:, 2:]
     low, high = np.asarray(sims.layout.low), np.asarray(sims.layout.high)
-    xy = 2.0 * (qpos[:, :2] - low) / (high - low) - 1.0
-    return np.concatenate([xy, qpos[:, 2:], qvel], axis=1)
+    return np.concatenate([2.0 * (xy - low) / (high - low) - 1.0, rest], axis=1)
 
 
 def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarray, seeds,
@@ -132,8 +139,8 @@ def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarr
                 live_weights[:] = a, slot_weights[torch.as_tensor(a)]
             w = live_weights[1]
         action = policies.act(w, obs[a])
-        _, _, term, trunc, info = sims.step(action, a)
-        next_obs = policy_observation(sims, a)
+        step_obs, _, term, trunc, info = sims.step(action, a)
+        next_obs = policy_observation(sims, a, step_obs, info["xy"])
         fitness[p] += info["task_reward"]
         env_steps += len(a)
         if transitions:

@@ -5,7 +5,8 @@
 In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
 bench_env.py), then a full plan with the shipped policy in each of `--modes` (async, the default,
 and frontier, which waits for each round's probes; add `exact` to compare every mode's distances
-with one-node-at-a-time Dijkstra). Writes bench/results/bench_planner.json.
+with one-node-at-a-time Dijkstra), with the planner's default settings (`--plain`: one trial per
+probe and edge cost = length). Writes bench/results/bench_planner.json (`_plain.json`).
 """
 from __future__ import annotations
 
@@ -40,10 +41,13 @@ def main() -> None:
     ap.add_argument("--modes", nargs="+", default=["async", "frontier"])
     ap.add_argument("--band", type=float, default=1.0)
     ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--plain", action="store_true",
+                    help="one trial per probe and edge cost = length (the paper's rule) instead of the planner's defaults")
     a = ap.parse_args()
     torch.set_num_threads(1)
     agent, _ = load_policy(a.ckpt)
-    out = {}
+    d = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
+    out = {"planner": "plain" if a.plain else "default"}
     for name in a.layouts:
         dists = {}
         layout = load_layout(name)
@@ -52,9 +56,13 @@ def main() -> None:
         sims.reset()
         for mode in a.modes:
             ceil = ceilings(layout, a.seconds)      # next to each plan: the machine's load drifts
-            runner = dp.ProbeRunner(agent, layout, 100, 0.3, 256, 2)
+            runner = dp.ProbeRunner(agent, layout, d.probe_steps, d.success_radius, d.batch, d.nthread,
+                                    trials=1 if a.plain else d.trials,
+                                    min_successes=1 if a.plain else d.min_successes,
+                                    trial_noise=d.trial_noise, trial_shift=d.trial_shift, seed=d.seed)
             t0 = time.perf_counter()
-            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=2, progress=False)
+            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=d.margin,
+                          edge_speed=0.0 if a.plain else d.edge_speed, step_dt=runner.sims.dt, progress=False)
             wall = time.perf_counter() - t0
             runner.close()
             rate = runner.env_steps / wall
@@ -77,7 +85,7 @@ def main() -> None:
                                                "max_abs_diff_m": float(np.abs(diff).max()),
                                                "mean_rel_diff": float((diff / np.maximum(dists["exact"][both], 1e-9)).mean())}
                 print(f"{name} {mode} vs exact: {out[name][mode]['vs_exact']}")
-    atomic_write(ROOT / "bench" / "results" / "bench_planner.json",
+    atomic_write(ROOT / "bench" / "results" / ("bench_planner_plain.json" if a.plain else "bench_planner.json"),
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
 
 

@@ -60,6 +60,9 @@ def test_policy_observation_normalises_xy_by_the_bounds():
     np.testing.assert_allclose(obs[:, :2], 2 * (sims.xy() - low) / (high - low) - 1)
     np.testing.assert_allclose(obs[:, 2:15], sims.qpos()[:, 2:])
     assert obs.shape == (2, 29)
+    # after a step, built from the step's own observation: the same as reading the state again
+    step_obs, *_, info = sims.step(np.full((2, 8), 0.3))
+    np.testing.assert_array_equal(policy_observation(sims, None, step_obs, info["xy"]), policy_observation(sims, None))
 
 
 def test_slot_refill_gives_each_policy_the_same_episode(tiny_layout):
