@@ -46,7 +46,7 @@ def main() -> None:
     a = ap.parse_args()
     torch.set_num_threads(1)
     agent, _ = load_policy(a.ckpt)
-    d = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
+    cfg = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
     out = {"planner": "plain" if a.plain else "default"}
     for name in a.layouts:
         dists = {}
@@ -56,13 +56,13 @@ def main() -> None:
         sims.reset()
         for mode in a.modes:
             ceil = ceilings(layout, a.seconds)      # next to each plan: the machine's load drifts
-            runner = dp.ProbeRunner(agent, layout, d.probe_steps, d.success_radius, d.batch, d.nthread,
-                                    trials=1 if a.plain else d.trials,
-                                    min_successes=1 if a.plain else d.min_successes,
-                                    trial_noise=d.trial_noise, trial_shift=d.trial_shift, seed=d.seed)
+            runner = dp.ProbeRunner(agent, layout, cfg.probe_steps, cfg.success_radius, cfg.batch, cfg.nthread,
+                                    trials=1 if a.plain else cfg.trials,
+                                    min_successes=1 if a.plain else cfg.min_successes,
+                                    trial_noise=cfg.trial_noise, trial_shift=cfg.trial_shift, seed=cfg.seed)
             t0 = time.perf_counter()
-            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=d.margin,
-                          edge_speed=0.0 if a.plain else d.edge_speed, step_dt=runner.sims.dt, progress=False)
+            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
+                          edge_speed=0.0 if a.plain else cfg.edge_speed, step_dt=runner.sims.dt, progress=False)
             wall = time.perf_counter() - t0
             runner.close()
             rate = runner.env_steps / wall
