@@ -111,8 +111,9 @@ class AntGoalSims:
     def jitter(self, idx, scale: float, rng: np.random.Generator, shift: float = 0.0) -> None:
         """Perturb sims `idx`: uniform noise in [-scale, scale] on the hinge angles (rad) and all joint
         velocities, as the reset noise does at the start, and the torso moved by up to `shift` m in xy
-        (uniform in the disc). A shift that would push a geom into a wall is halved until it does not
-        (at worst dropped), so that the perturbed state is one the ant could be in."""
+        (uniform in the disc). A shift that puts a geom against a wall is tried again halved (and
+        dropped once it is below shift / 8), four tries at most, so that the perturbed state is one
+        the ant could be in; a state that touches a wall already keeps at most shift / 8."""
         m = self.model
         for i in self._idx(idx).tolist():
             d, qpos, qvel = self.datas[i], self._qpos[i], self._qvel[i]
