@@ -102,8 +102,6 @@ class Probe:
     src: tuple[int, int]
     dst: tuple[int, int]
     success: bool = False
-    steps: int = 0
-    """env steps of all its trials together"""
     end_state: np.ndarray | None = None
     """end state of the first successful trial, kept only if the probe succeeds"""
     trial_steps: list[int] = field(default_factory=list)
@@ -142,6 +140,13 @@ class ProbeRunner:
         self.sims = AntGoalSims(layout, batch, success_radius=success_radius,
                                 max_episode_steps=10**9, nthread=nthread)
         self._init_slots(batch, trials, min_successes)
+
+    @classmethod
+    def from_args(cls, agent, layout: Layout, args: Args) -> ProbeRunner:
+        """The runner the command line's `Args` describe (probe length, radius, batch, trials)."""
+        return cls(agent, layout, args.probe_steps, float(args.success_radius), args.batch, args.nthread,
+                   trials=args.trials, min_successes=args.min_successes, trial_noise=args.trial_noise,
+                   trial_shift=args.trial_shift, seed=args.seed)
 
     def _init_slots(self, batch: int, trials: int = 1, min_successes: int = 1) -> None:
         if not 1 <= min_successes <= trials:
@@ -197,7 +202,6 @@ class ProbeRunner:
             p._left -= 1
             if p._left == 0:
                 if not p.known:
-                    p.steps = sum(p.trial_steps)
                     p.success = sum(p.trial_success) >= self.min_successes
                     p.end_state = p._states[min(p._states)] if p.success else None
                     p._states = {}
@@ -284,7 +288,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
                 raise UserError(f"--resume: the journal {journal_path} was written with {len(trial_steps)} "
                                 f"trial(s) per probe, this run asks for {runner.trials}; pass the same --trials")
             known[(tuple(j["src"]), tuple(j["dst"]))] = Probe(
-                tuple(j["src"]), tuple(j["dst"]), j["success"], j["steps"],
+                tuple(j["src"]), tuple(j["dst"]), j["success"],
                 _decode(j["state"]) if j["success"] else None, trial_steps=trial_steps,
                 trial_success=j.get("trial_success", [j["success"]]), known=True)
     journal = open(journal_path, "a" if resume else "w") if journal_path is not None else None
@@ -340,7 +344,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             probes_replayed += len(finished) - len(fresh)
             if journal is not None and fresh:
                 for p in fresh:
-                    journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success, "steps": p.steps,
+                    journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success, "steps": sum(p.trial_steps),
                                               "trial_steps": p.trial_steps, "trial_success": p.trial_success,
                                               "state": _encode(p.end_state) if p.success else None}) + "\n")
                 journal.flush()
@@ -463,9 +467,7 @@ def main() -> None:
     start_sims.reset()
     start_state = start_sims.get_state()[0]
 
-    runner = ProbeRunner(agent, layout, args.probe_steps, success_radius, args.batch, args.nthread,
-                         trials=args.trials, min_successes=args.min_successes, trial_noise=args.trial_noise,
-                         trial_shift=args.trial_shift, seed=args.seed)
+    runner = ProbeRunner.from_args(agent, layout, args)
     t0 = time.time()
     try:
         result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,

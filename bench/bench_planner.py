@@ -11,6 +11,7 @@ probe and edge cost = length). Writes bench/results/bench_planner.json (`_plain.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -47,6 +48,8 @@ def main() -> None:
     torch.set_num_threads(1)
     agent, _ = load_policy(a.ckpt)
     cfg = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
+    if a.plain:
+        cfg = dataclasses.replace(cfg, trials=1, min_successes=1, edge_speed=0.0)
     out = {"planner": "plain" if a.plain else "default"}
     for name in a.layouts:
         dists = {}
@@ -56,13 +59,10 @@ def main() -> None:
         sims.reset()
         for mode in a.modes:
             ceil = ceilings(layout, a.seconds)      # next to each plan: the machine's load drifts
-            runner = dp.ProbeRunner(agent, layout, cfg.probe_steps, cfg.success_radius, cfg.batch, cfg.nthread,
-                                    trials=1 if a.plain else cfg.trials,
-                                    min_successes=1 if a.plain else cfg.min_successes,
-                                    trial_noise=cfg.trial_noise, trial_shift=cfg.trial_shift, seed=cfg.seed)
+            runner = dp.ProbeRunner.from_args(agent, layout, cfg)
             t0 = time.perf_counter()
             res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
-                          edge_speed=0.0 if a.plain else cfg.edge_speed, step_dt=runner.sims.dt, progress=False)
+                          edge_speed=cfg.edge_speed, step_dt=runner.sims.dt, progress=False)
             wall = time.perf_counter() - t0
             runner.close()
             rate = runner.env_steps / wall
