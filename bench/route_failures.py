@@ -1,0 +1,63 @@
+"""Where routes fail: for sampled routes of a plan, where each failed episode ended and the waypoint
+nearest to that point, with its clearance from the walls.
+
+    python bench/route_failures.py --plan runs/generalization/plan_maze_3x2_s4.json
+
+`--routes` routes drawn at random (seed 0), one evaluation each (seed 0) with the evaluator's rule
+(`eval_corrected.evaluate_routes`); an episode counts as failed when it ends more than
+`--tolerance` m from its final cell. Prints one line per failure and the most common end points
+(rounded to 1 m); writes nothing.
+"""
+from __future__ import annotations
+
+import sys
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import run_cli  # noqa: E402
+from envs.ground_truth import wall_clearance  # noqa: E402
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan  # noqa: E402
+from policy import load_policy  # noqa: E402
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_maze.json"
+    ckpt: str = "results/policy.safetensors"
+    routes: int = 24
+    tolerance: float = 0.5
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"])
+    agent, _ = load_policy(args.ckpt)
+    routes = routes_from_plan(plan)
+    rng = np.random.default_rng(0)
+    chosen = [routes[i] for i in rng.choice(len(routes), min(args.routes, len(routes)), replace=False)]
+    res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, progress=False)
+    ends = Counter()
+    for r, end in zip(chosen, res["final_xy"][:, 0]):
+        err = float(np.linalg.norm(end - r.waypoints[-1]))
+        if err <= args.tolerance:
+            continue
+        k = int(np.argmin(np.linalg.norm(r.waypoints - end, axis=1)))
+        ends[tuple(np.round(end).tolist())] += 1
+        print(f"target {r.waypoints[-1]} ended {end.round(2)} ({err:.1f} m off), nearest waypoint {k}/"
+              f"{len(r.waypoints) - 1} {r.waypoints[k]}, clearance {wall_clearance(layout, r.waypoints[k:k + 1])[0]:.2f} m")
+    print(f"{sum(ends.values())} of {len(chosen)} routes failed; most common end points: {ends.most_common(5)}")
+
+
+if __name__ == "__main__":
+    run_cli(main)
