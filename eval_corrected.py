@@ -30,7 +30,7 @@ import torch
 import tyro
 from tqdm import tqdm
 
-from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
 from policy import atomic_write, load_policy
@@ -58,6 +58,9 @@ class Route:
 # (the legs hit the wall first), and the ant stalls there. On AntTrap routes of at most 9 m (those
 # walkable in one episode), 4 evaluations each: arrived 62% / 77% / 76% at 0.3 / 0.5 / 0.75 m.
 PASS_RADIUS = 0.5
+# Within this distance (m) of the final cell's centre the route controller acts with the mean action
+# (`route_actions="sample"`): sampled actions while holding a cell would jitter the final xy.
+HOLD_RADIUS = 2.0
 
 
 @dataclass
@@ -83,6 +86,10 @@ class Args:
     pass_radius: float = PASS_RADIUS
     """an intermediate waypoint counts as passed within this distance (m); the plan's success
     radius (0.3) with lookahead 0.3 is the plain rule"""
+    route_actions: Literal["sample", "mean"] = "mean"
+    """actions while following a route: the policy's samples until within --hold-radius of the
+    final cell, then its mean ("sample"), or its mean throughout ("mean")"""
+    hold_radius: float = HOLD_RADIUS
     batch: int = 256
     nthread: int = 2
     seed: int = 0
@@ -134,10 +141,20 @@ def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.nda
 
 class RouteController:
     """Drives evaluation episodes along planned routes with the goal-conditioned policy: episode e
-    follows route `unit[e]` with `follow_route` (a look-ahead that does not cut corners)."""
+    follows route `unit[e]` with `follow_route` (a look-ahead that does not cut corners).
 
-    def __init__(self, agent, routes: list[Route], pass_radius: float, lookahead: float):
+    `route_actions="sample"` acts with samples of the policy's Gaussian (noise from each sim's own
+    RNG, so an episode does not depend on its batch) until the final cell is the goal and within
+    `hold_radius` m, and with the mean action from there on; "mean" uses the mean throughout. The
+    mean action alone has fixed points: an ant that comes to rest in the open, 1-2 m short of its
+    look-ahead goal, and stands there for the rest of the episode (README, "Corrected metrics")."""
+
+    def __init__(self, agent, routes: list[Route], pass_radius: float, lookahead: float,
+                 route_actions: str = "mean", hold_radius: float = HOLD_RADIUS):
+        if route_actions not in ("mean", "sample"):
+            raise UserError(f"route actions must be 'mean' or 'sample', got '{route_actions}'")
         self.agent, self.routes, self.pass_radius, self.lookahead = agent, routes, pass_radius, lookahead
+        self.route_actions, self.hold_radius = route_actions, hold_radius
 
     def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
         kmax = max(len(self.routes[u].waypoints) for u in units)
@@ -150,7 +167,12 @@ class RouteController:
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], sims.xy(a),
                                             self.pass_radius, self.lookahead)
         sims.set_goal(self.wps[a, goal_i], a)
-        return self.agent.act(sims.observe(a))
+        obs = sims.observe(a)
+        if self.route_actions == "mean":
+            return self.agent.act(obs)
+        noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
+        noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
+        return self.agent.act(obs, noise=noise)
 
 
 def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
@@ -208,12 +230,13 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, seed: int = 0, batch: int = 256,
-                    nthread: int = 2, progress: bool = True) -> dict:
+                    lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
+                    seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    return evaluate_units(RouteController(agent, routes, pass_radius, lookahead), layout, targets, num_evals,
+    controller = RouteController(agent, routes, pass_radius, lookahead, route_actions)
+    return evaluate_units(controller, layout, targets, num_evals,
                           success_radius=success_radius, seed=seed, batch=batch, nthread=nthread, progress=progress)
 
 
@@ -355,9 +378,10 @@ def plan_units(args: Args):
     success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
     routes = routes_from_plan(plan)
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    return (METHOD, layout, RouteController(agent, routes, args.pass_radius, args.lookahead),
-            [r.cell for r in routes], targets, success_radius,
-            {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius})
+    controller = RouteController(agent, routes, args.pass_radius, args.lookahead, args.route_actions, args.hold_radius)
+    return (METHOD, layout, controller, [r.cell for r in routes], targets, success_radius,
+            {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
+             "route_actions": args.route_actions, "hold_radius": args.hold_radius})
 
 
 def archive_units(args: Args):

@@ -90,11 +90,16 @@ class Agent(nn.Module):
         return action, dist.log_prob(action).sum(1), dist.entropy().sum(1), self.critic(x)
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
-        """Actions (B, act_dim) in [-1, 1] for observations (B, obs_dim); the mean action by default."""
+    def act(self, obs: np.ndarray, deterministic: bool = True, noise: np.ndarray | None = None) -> np.ndarray:
+        """Actions (B, act_dim) in [-1, 1] for observations (B, obs_dim); the mean action by default.
+
+        `noise` (B, act_dim), standard normal draws: the sampled action mean + std * noise, from
+        the caller's own random streams (`deterministic=False` draws from torch's)."""
         x = self.normalize(torch.as_tensor(obs))
         mean = self.actor_mean(x)
-        if not deterministic:
+        if noise is not None:
+            mean = mean + torch.exp(self.actor_logstd) * torch.as_tensor(noise, dtype=mean.dtype)
+        elif not deterministic:
             mean = mean + torch.exp(self.actor_logstd) * torch.randn_like(mean)
         return mean.clamp(-1.0, 1.0).numpy().astype(np.float64)
 

@@ -76,6 +76,10 @@ class Args:
     episode_length: int = 1000
     """training episode length (steps of 0.05 s); goals are chained within an episode"""
     resample_goal_on_success: bool = True
+    goal_hold_steps: int = 0
+    """with resampling, keep a reached goal this many more steps before drawing the next, so the
+    policy learns to stop on a goal and stay there (as the evaluation's final cell needs); 0 draws
+    the next goal at once"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -140,6 +144,8 @@ def main() -> None:
                  "eval_every", "eval_goals", "episode_length", "nthread"):
         if getattr(args, name) < 1:   # 0 would divide by zero or never step, after minutes of setup
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+    if args.goal_hold_steps < 0:
+        raise UserError(f"--goal-hold-steps must be 0 or more, got {args.goal_hold_steps}")
     if args.num_envs * args.num_steps < args.num_minibatches:
         raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
     batch_size = args.num_envs * args.num_steps
@@ -165,7 +171,8 @@ def main() -> None:
 
     envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
                             success_radius=args.success_radius, resample_goal_on_success=args.resample_goal_on_success,
-                            max_episode_steps=args.episode_length, reward_config=args.reward)
+                            goal_hold_steps=args.goal_hold_steps, max_episode_steps=args.episode_length,
+                            reward_config=args.reward)
     agent = Agent(hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
@@ -247,7 +254,7 @@ def main() -> None:
                 live = ~next_autoreset
                 ep_return[live] += reward[live]
                 ep_len[live] += 1
-                ep_goals[live] += info["success"][live]
+                ep_goals[live] += info["goal_reached"][live]
                 for i in np.flatnonzero(term | trunc):
                     recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
                     recent["goals"].append(ep_goals[i])

@@ -43,12 +43,16 @@ class AntGoalSims:
 
     Goals: at reset drawn uniformly in a disc of radius `goal_radius` (m) around the start (or set
     through `set_goal`); with `resample_goal_on_success`, a new goal is drawn around the torso
-    each time one is reached.
+    each time one is reached, or, with `goal_hold_steps` = K > 0, K steps after it was first
+    reached: the goal stays put meanwhile, so that a policy learns to stop on it and stay (the
+    evaluation holds the final cell as the goal for the rest of the episode). `info["goal_reached"]`
+    marks the first arrival at a goal; `info["success"]` every step within the success radius.
     """
 
     def __init__(self, layout: Layout, num: int, *, goal_radius: float = 3.0, success_radius: float | None = None,
-                 resample_goal_on_success: bool = False, max_episode_steps: int | None = None,
-                 reward_config: RewardConfig | None = None, integrator: str = "euler", nthread: int = 1):
+                 resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
+                 max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
+                 integrator: str = "euler", nthread: int = 1):
         self.layout = layout
         self.num = num
         self.model = build_model(layout, integrator)
@@ -58,10 +62,12 @@ class AntGoalSims:
         self.goal_radius = float(goal_radius)
         self.success_radius = float(layout.success_radius if success_radius is None else success_radius)
         self.resample_goal_on_success = resample_goal_on_success
+        self.goal_hold_steps = int(goal_hold_steps)
         self.max_episode_steps = int(layout.episode_length if max_episode_steps is None else max_episode_steps)
         self.reward_config = reward_config or RewardConfig()
         self.goals = np.zeros((num, 2))
         self.elapsed = np.zeros(num, dtype=np.int64)
+        self.hold_left = np.full(num, -1, dtype=np.int64)   # steps until a reached goal is resampled; -1: not reached
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self._wall_geoms = frozenset(g for g in range(self.model.ngeom)
@@ -135,6 +141,7 @@ class AntGoalSims:
     def set_goal(self, goals, idx=None) -> None:
         idx = self._idx(idx)
         self.goals[idx] = np.broadcast_to(np.asarray(goals, dtype=float), (len(idx), 2))
+        self.hold_left[idx] = -1
 
     def seed(self, seeds, idx=None) -> None:
         for i, s in zip(self._idx(idx), seeds):
@@ -160,6 +167,7 @@ class AntGoalSims:
             mujoco.mj_forward(m, d)
             self.goals[i] = self._disc_goal(i, d.qpos[:2]) if goals is None else np.asarray(goals)[k]
         self.elapsed[self._idx(idx)] = 0
+        self.hold_left[self._idx(idx)] = -1
 
     def _physics(self, idx: np.ndarray, action: np.ndarray):
         """Step sims `idx` by one control step with `action` (n, 8).
@@ -213,11 +221,16 @@ class AntGoalSims:
             task_reward=task_reward(self.layout.task_reward, self.layout.target, xy_before, xy, action,
                                     healthy, self.dt),
             descriptor=self.layout.clip_to_bounds(xy), distance=dist, success=success,
-            goal=self.goals[idx].copy(), xy=xy.copy(),
+            goal=self.goals[idx].copy(), xy=xy.copy(), goal_reached=success & (self.hold_left[idx] < 0),
         )
-        if self.resample_goal_on_success and success.any():
-            for r in np.flatnonzero(success):
+        if self.resample_goal_on_success:
+            left = self.hold_left[idx]
+            left[left >= 0] -= 1
+            left[info["goal_reached"]] = self.goal_hold_steps
+            for r in np.flatnonzero(left == 0):
                 self.goals[idx[r]] = self._disc_goal(idx[r], xy[r])
+                left[r] = -1
+            self.hold_left[idx] = left
         obs = np.concatenate([self.goals[idx] - xy, qpos[:, 2:], qvel], axis=1)
         return obs, reward, terminated, truncated, info
 
@@ -323,11 +336,12 @@ class AntGoalVectorEnv(VectorEnv):
 
     def __init__(self, num_envs: int = 64, layout: str | Layout = "ant_open", *, nthread: int = 2,
                  goal_radius: float = 3.0, success_radius: float | None = None,
-                 resample_goal_on_success: bool = False, max_episode_steps: int | None = None,
-                 reward_config: RewardConfig | None = None, integrator: str = "euler", **_ignored):
+                 resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
+                 max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
+                 integrator: str = "euler", **_ignored):
         self.layout = load_layout(layout)
         self.sims = AntGoalSims(self.layout, num_envs, goal_radius=goal_radius, success_radius=success_radius,
-                                resample_goal_on_success=resample_goal_on_success,
+                                resample_goal_on_success=resample_goal_on_success, goal_hold_steps=goal_hold_steps,
                                 max_episode_steps=max_episode_steps, reward_config=reward_config,
                                 integrator=integrator, nthread=nthread)
         self.num_envs = num_envs
@@ -376,6 +390,7 @@ class AntGoalVectorEnv(VectorEnv):
         # truncation): reward terms and task_reward are 0 and success False for resetting envs.
         info: dict[str, np.ndarray] = {k: np.zeros(n) for k in REWARD_TERMS + ("task_reward", "distance")}
         info["success"] = np.zeros(n, dtype=bool)
+        info["goal_reached"] = np.zeros(n, dtype=bool)
         info.update({k: np.zeros((n, 2)) for k in ("descriptor", "goal", "xy")})
         if len(stepping):
             o, r, te, tr, inf = self.sims.step(actions[stepping], stepping)

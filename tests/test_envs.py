@@ -348,6 +348,22 @@ def test_goal_resampled_on_success_only_when_asked(resample):
     np.testing.assert_array_equal(obs[:2], env.goal - xy)       # the observation shows the current goal
 
 
+
+def test_reached_goal_is_held_for_goal_hold_steps_then_resampled():
+    vec = AntGoalVectorEnv(2, "ant_open", nthread=1, resample_goal_on_success=True, goal_hold_steps=4)
+    vec.reset(seed=0)
+    goal = vec.sims.xy()
+    vec.set_goal(goal)                                          # both ants start on their goal
+    reached, kept = [], []
+    for _ in range(6):
+        _, _, _, _, info = vec.step(np.zeros((2, 8)))
+        assert info["success"].all() or len(kept) == 5          # still on it while held
+        reached.append(info["goal_reached"].copy())
+        kept.append(np.array_equal(vec.goals, goal))
+    assert [r.all() for r in reached] == [True, False, False, False, False, False]  # first arrival only
+    assert kept == [True, True, True, True, False, False]       # 4 held steps after arrival, then a new goal
+
+
 # --- bad input ----------------------------------------------------------------------------------
 def test_unknown_env_name_lists_the_known_ones(capsys):
     with pytest.raises(LayoutError) as err:

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import eval_corrected as ec
-from envs import load_layout
+from envs import UserError, load_layout
 from policy import Agent, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,6 +53,25 @@ def test_evaluate_routes_runs_full_episodes():
     np.testing.assert_array_equal(res["objective"], res2["objective"])
     res3 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
     np.testing.assert_allclose(res["objective"], res3["objective"], rtol=1e-6)
+
+
+
+def test_sampled_route_actions_are_seeded_and_mean_when_holding():
+    layout = load_layout("ant_trap")
+    agent = Agent()
+    agent.actor_logstd.data[:] = np.log(0.3)
+    far = [layout.cell_center((0, 16)), layout.cell_center((6, 16))]        # 6 m away: sampled actions
+    routes = [ec.Route((6, 16), np.array(far)), ec.Route((0, 16), np.array([far[0], far[0]]))]
+    kw = dict(success_radius=0.5, progress=False, route_actions="sample")
+    res = ec.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)
+    np.testing.assert_array_equal(res["objective"], ec.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)["objective"])
+    other_seed = ec.evaluate_routes(agent, layout, routes, 3, batch=2, seed=1, **kw)
+    assert not np.allclose(res["objective"][0], other_seed["objective"][0])  # the noise comes from the episode's seed
+    mean = ec.evaluate_routes(agent, layout, routes, 3, batch=2, success_radius=0.5, progress=False)
+    assert not np.allclose(res["objective"][0], mean["objective"][0])      # en route: samples
+    np.testing.assert_allclose(res["objective"][1], mean["objective"][1], rtol=1e-6)  # holding its cell: the mean
+    with pytest.raises(UserError, match="route actions must be 'mean' or 'sample'"):
+        ec.RouteController(agent, routes, 0.5, 2.0, "noisy")
 
 
 def test_table_lists_ours_beside_paper(tmp_path):

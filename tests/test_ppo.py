@@ -422,3 +422,39 @@ def test_goal_reaching_speed_is_exact_on_a_constant_speed_stand_in():
     # too slow for the step limit: no success, no speed
     res = evaluate_goal_reaching(Still(), "ant_open", [2.5], 4, max_steps=10, sims_class=ConstantSpeedSims)
     assert res["2.5"]["success_rate"] == 0.0 and res["2.5"]["mean_speed_mps"] is None
+
+
+class StraightLineSims(ConstantSpeedSims):
+    """Stand-in physics: the torso glides at SPEED m/s along its first heading to the goal, never stopping."""
+
+    def _physics(self, idx, action):
+        xy_before = self.xy(idx)
+        if not hasattr(self, "heading"):
+            d = self.goals - self.xy()
+            self.heading = d / np.linalg.norm(d, axis=1, keepdims=True)
+        for i in idx.tolist():
+            self._qpos[i][:2] += self.heading[i] * self.SPEED * self.dt
+        return xy_before, self.qpos(idx), self.qvel(idx)
+
+
+def test_goal_reaching_hold_measures_how_the_ant_stays_on_its_goal():
+    from goal_reaching import evaluate_goal_reaching
+
+    class Still:
+        def act(self, obs):
+            return np.zeros((len(obs), 8))
+
+    d0, hold, step = 2.5, 30, 0.9 * 0.05
+    arrive = int(np.ceil((d0 - 0.5) / step))
+    after = np.abs(d0 - step * (arrive + np.arange(1, hold + 1)))   # distance on each held step
+    res = evaluate_goal_reaching(Still(), "ant_open", [d0], 6, max_steps=200, hold_steps=hold,
+                                 sims_class=StraightLineSims)["2.5"]
+    assert res["success_rate"] == 1.0 and res["mean_steps"] == arrive
+    assert res["hold_inside_rate"] == pytest.approx(np.mean(after < 0.5))
+    assert 0 < res["hold_inside_rate"] < 1
+    assert res["hold_final_distance_m"] == pytest.approx(after[-1], abs=1e-9)
+    # an ant that homes on its goal stays inside the whole hold
+    res = evaluate_goal_reaching(Still(), "ant_open", [d0], 6, hold_steps=hold, sims_class=ConstantSpeedSims)["2.5"]
+    assert res["hold_inside_rate"] == 1.0 and res["hold_final_distance_m"] < step
+    assert "hold_inside_rate" not in evaluate_goal_reaching(Still(), "ant_open", [d0], 2,
+                                                             sims_class=ConstantSpeedSims)["2.5"]
