@@ -6,7 +6,7 @@
   normalised to [-1, 1] by the archive bounds (2), then qpos[2:] (13) and qvel (14): 29-d. The
   installed QDax also appends 6 x bodies contact forces; we leave them out, as the goal-conditioned
   policy does (envs/ant_goal.py).
-- `evaluate_policies`: one episode per policy in `AntGoalSims` (fitness = sum of the task reward,
+- `evaluate_policies`: one episode per policy in `AntGoalSims` lanes (fitness = sum of the task reward,
   descriptor = final torso xy clipped to the bounds), optionally returning the transitions.
 - `QDRun`: the run folder of a baseline (archive, iteration count, MCAP log, checkpoint, resume).
 - `save_archive` / `load_archive`: the archive as safetensors (weights only, no pickle).
@@ -15,7 +15,10 @@ from __future__ import annotations
 
 import itertools
 import json
+import threading
 import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -90,39 +93,73 @@ def policy_observation(sims: AntGoalSims, idx, step_obs: np.ndarray | None = Non
     return np.concatenate([2.0 * (xy - low) / (high - low) - 1.0, rest], axis=1)
 
 
-def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarray, seeds,
+def evaluate_policies(sims: AntGoalSims | Sequence[AntGoalSims], policies: MLPPolicies, params: np.ndarray, seeds,
                       transitions: bool = False) -> dict:
     """One episode per policy (P of them, any number), run in the sims' slots, all stepped together.
 
     When a slot's episode ends (a fall, or the episode length), the slot starts the next policy's
     episode at once, so the batch stays full while policies fall at different times (random
     policies fall after ~70 of 250 steps). Each episode starts from `mj_resetData` with its own
-    seed, so a policy's result does not depend on its slot or the order.
+    seed, so a policy's result does not depend on its slot, its lane or the order.
+
+    `sims` may be a list of lanes (`make_lanes`): each lane steps its own slots in its own thread,
+    from one shared queue of policies, with no barrier between lanes. While one lane runs Python
+    (the forward pass, the step's bookkeeping) another runs `mj_step`, which releases the GIL: one
+    set of sims stepped in lock-step leaves a core idle for that time, and in the drain at the end
+    of a batch, when few ants are left, most of the time (bench/bench_baselines.py, BENCHMARKS.md).
+
     Returns fitness (P,) = sum of the task reward until the episode ends, descriptor (P, 2) =
     final torso xy clipped to the bounds, env_steps; with `transitions`, also obs, action, reward,
-    next_obs (n, ...) and terminated (n,) of every step taken.
+    next_obs (n, ...) and terminated (n,) of every step taken, ordered by policy and then by step.
     """
-    P, S = len(params), sims.num
+    lanes = [sims] if isinstance(sims, AntGoalSims) else list(sims)
+    P = len(params)
     seeds = list(seeds)
     weights = torch.as_tensor(np.asarray(params, dtype=np.float32))
     fitness, descriptor = np.zeros(P), np.zeros((P, 2))
+    queued, lock = iter(range(P)), threading.Lock()
+
+    def take(n: int) -> list[int]:
+        with lock:
+            return list(itertools.islice(queued, n))
+
+    def run(lane: AntGoalSims) -> tuple[int, dict]:
+        return _run_lane(lane, policies, weights, seeds, take, fitness, descriptor, transitions)
+
+    if len(lanes) == 1:
+        done = [run(lanes[0])]
+    else:
+        with ThreadPoolExecutor(len(lanes)) as pool:
+            done = list(pool.map(run, lanes))
+    out = {"fitness": fitness, "descriptor": descriptor, "env_steps": sum(n for n, _ in done)}
+    if transitions:
+        buf = {k: np.concatenate([b[k] for _, b in done]) for k in done[0][1]}
+        order = np.lexsort((buf.pop("t"), buf.pop("policy")))
+        out.update({k: v[order] for k, v in buf.items()})
+    return out
+
+
+def _run_lane(sims: AntGoalSims, policies: MLPPolicies, weights: torch.Tensor, seeds: list, take,
+              fitness: np.ndarray, descriptor: np.ndarray, transitions: bool) -> tuple[int, dict]:
+    """One lane of `evaluate_policies`: its slots take policies from `take` until it is empty.
+    Writes fitness and descriptor of the policies it ran; returns its env steps and transitions."""
+    S = sims.num
     slot_policy = np.full(S, -1)             # -1: the slot is idle
+    slot_t = np.zeros(S, dtype=np.int64)     # steps into the slot's episode
     # each slot's weights, copied in once per episode: gathering (S, D) rows on every step would copy
     # ~20 MB (256 policies of 21k parameters) per step, a quarter of the step's time
     slot_weights = torch.zeros(S, weights.shape[1])
     obs = np.zeros((S, POLICY_OBS_DIM))
-    queued = iter(range(P))
     env_steps = 0
-    buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated")}
-
+    buf: dict[str, list] = {k: [] for k in ("obs", "action", "reward", "next_obs", "terminated", "policy", "t")}
     live_weights: list = [None, None]        # (live slots, their weights): gathered again only when either changes
 
     def start(slots: np.ndarray) -> None:
-        pols = list(itertools.islice(queued, len(slots)))
+        pols = take(len(slots))
         slots = slots[:len(pols)]
         if len(pols):
             live_weights[0] = None
-            slot_policy[slots] = pols
+            slot_policy[slots], slot_t[slots] = pols, 0
             slot_weights[torch.as_tensor(slots)] = weights[pols]
             sims.seed([seeds[p] for p in pols], slots)
             sims.reset(slots)
@@ -144,18 +181,23 @@ def evaluate_policies(sims: AntGoalSims, policies: MLPPolicies, params: np.ndarr
         fitness[p] += info["task_reward"]
         env_steps += len(a)
         if transitions:
-            for k, v in zip(buf, (obs[a], action, info["task_reward"], next_obs, term)):
+            for k, v in zip(buf, (obs[a], action, info["task_reward"], next_obs, term, p, slot_t[a])):
                 buf[k].append(v)
+        slot_t[a] += 1
         obs[a] = next_obs
         ended = term | trunc
         if ended.any():
             descriptor[p[ended]] = info["descriptor"][ended]
             slot_policy[a[ended]] = -1
             start(a[ended])
-    out = {"fitness": fitness, "descriptor": descriptor, "env_steps": env_steps}
-    if transitions:
-        out.update({k: np.concatenate(v) for k, v in buf.items()})
-    return out
+    empty = {"obs": (0, POLICY_OBS_DIM), "action": (0, ACT_DIM), "next_obs": (0, POLICY_OBS_DIM)}
+    return env_steps, {k: np.concatenate(v) if v else np.zeros(empty.get(k, (0,))) for k, v in buf.items()}
+
+
+def make_lanes(layout: Layout, slots: int, lanes: int) -> list[AntGoalSims]:
+    """`slots` sims split into `lanes` lanes of one thread each, for `evaluate_policies`."""
+    lanes = max(1, min(lanes, slots))
+    return [AntGoalSims(layout, n, nthread=1) for n in np.diff(np.linspace(0, slots, lanes + 1).astype(int))]
 
 
 # --- the archive on disk ---------------------------------------------------------------------------
@@ -236,6 +278,7 @@ class QDArgs:
     slots: int = 128
     """sims stepped together; a slot whose episode ends starts the next offspring's at once"""
     nthread: int = 2
+    """the slots run in this many lanes, one thread each (`make_lanes`)"""
     torch_threads: int = 1
     checkpoint_every: int = 10
     """iterations between checkpoints (archive + trainer state)"""
@@ -274,7 +317,7 @@ class QDRun:
         self.emitter = IsoLineEmitter(self.archive, iso_sigma=args.iso_sigma, line_sigma=args.line_sigma,
                                       initial_solutions=self.policies.init(args.init_batch, self.rng),
                                       batch_size=emitter_batch or args.batch_size, seed=args.seed + 1)
-        self.sims = AntGoalSims(L, min(args.slots, max(args.batch_size, args.init_batch)), nthread=args.nthread)
+        self.lanes = make_lanes(L, min(args.slots, max(args.batch_size, args.init_batch)), args.nthread)
         self.iteration, self.env_steps, self.wall = 0, 0, 0.0
         self.state: dict = {}   # method extras (PGA-ME: critic, actor, replay buffer), from `extra_state()`
         self.extra_state = None
@@ -308,7 +351,7 @@ class QDRun:
 
     def evaluate(self, params: np.ndarray, transitions: bool = False) -> dict:
         """Evaluate offspring (n, D), one episode each; adds their env steps to the budget."""
-        res = evaluate_policies(self.sims, self.policies, params, self.rng.integers(2**31, size=len(params)),
+        res = evaluate_policies(self.lanes, self.policies, params, self.rng.integers(2**31, size=len(params)),
                                 transitions)
         self.env_steps += res["env_steps"]
         self.bar.update(res["env_steps"])
@@ -354,5 +397,6 @@ class QDRun:
     def close(self) -> None:
         self.bar.close()
         self.log.close()
-        self.sims.close()
+        for lane in self.lanes:
+            lane.close()
 

@@ -4,10 +4,11 @@
 
 In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
 bench_env.py), then `evaluate_policies` of `batch` different 128-128 MLP policies (one episode
-each, one batched matrix product per layer per step) in `slots` sims, `rounds` times. A fallen
-ant's episode ends and its slot starts the next policy's; `--slots` equal to `--batch` runs all
-at once, so the batch thins out as ants fall. The fraction compares env steps per second.
-Writes bench/results/bench_baselines.json.
+each, one batched matrix product per layer per step) in `slots` sims, `rounds` times, twice: as
+the baselines run it (2 lanes of slots / 2 sims, one thread each, `make_lanes`) and as one set of
+sims stepped in lock-step by a 2-thread pool. A fallen ant's episode ends and its slot starts the
+next policy's; `--slots` equal to `--batch` runs all at once, so the batch thins out as ants fall.
+The fraction compares env steps per second. Writes bench/results/bench_baselines.json.
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from baselines.elites import MLPPolicies, evaluate_policies  # noqa: E402
+from baselines.elites import MLPPolicies, evaluate_policies, make_lanes  # noqa: E402
 from bench.bench_planner import ceilings  # noqa: E402
 from envs import AntGoalSims, load_layout  # noqa: E402
 from policy import atomic_write  # noqa: E402
@@ -43,22 +44,25 @@ def main() -> None:
     for name in a.layouts:
         layout = load_layout(name)
         ceil = ceilings(layout, a.seconds)
-        sims = AntGoalSims(layout, min(a.slots, a.batch), nthread=2)
-        steps, t0 = 0, time.perf_counter()
-        for r in range(a.rounds):
-            res = evaluate_policies(sims, policies, policies.init(a.batch, rng), seeds=range(r * a.batch, (r + 1) * a.batch))
-            steps += res["env_steps"]
-        wall = time.perf_counter() - t0
-        sims.close()
-        evals = a.batch * a.rounds
-        out[name] = {"policies_per_batch": a.batch, "slots": min(a.slots, a.batch), "evaluations": evals, "wall_s": wall,
-                     "evaluations_per_s": evals / wall, "env_steps": steps, "env_steps_per_s": steps / wall,
-                     "mean_episode_steps": steps / evals, **ceil,
-                     "fraction_of_ceiling": steps / wall / ceil["vector_env_2threads"]}
-        r = out[name]
-        print(f"| {name} | {a.batch} | {r['slots']} | {r['evaluations_per_s']:.1f} | {r['mean_episode_steps']:.0f} | "
-              f"{r['env_steps_per_s']:,.0f} | {ceil['vector_env_2threads']:,.0f} | {r['fraction_of_ceiling']:.2f} |",
-              flush=True)
+        slots = min(a.slots, a.batch)
+        out[name] = {"ceiling": ceil}
+        for mode, sims in (("lanes", make_lanes(layout, slots, 2)), ("pool", [AntGoalSims(layout, slots, nthread=2)])):
+            steps, t0 = 0, time.perf_counter()
+            for r in range(a.rounds):
+                res = evaluate_policies(sims if mode == "lanes" else sims[0], policies, policies.init(a.batch, rng),
+                                        seeds=range(r * a.batch, (r + 1) * a.batch))
+                steps += res["env_steps"]
+            wall = time.perf_counter() - t0
+            for s in sims:
+                s.close()
+            evals = a.batch * a.rounds
+            r = out[name][mode] = {
+                "policies_per_batch": a.batch, "slots": slots, "evaluations": evals, "wall_s": wall,
+                "evaluations_per_s": evals / wall, "env_steps": steps, "env_steps_per_s": steps / wall,
+                "mean_episode_steps": steps / evals, "fraction_of_ceiling": steps / wall / ceil["vector_env_2threads"]}
+            print(f"| {name} | {mode} | {a.batch} | {slots} | {r['evaluations_per_s']:.1f} | "
+                  f"{r['mean_episode_steps']:.0f} | {r['env_steps_per_s']:,.0f} | {ceil['vector_env_2threads']:,.0f} | "
+                  f"{r['fraction_of_ceiling']:.2f} |", flush=True)
     atomic_write(ROOT / "bench" / "results" / "bench_baselines.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
 

@@ -4,11 +4,12 @@
         --ckpts results/policy.safetensors results/study_ft_progress5_cont.safetensors \
                 results/study_ft_progress10.safetensors
 
-`--routes` routes drawn at random (seed 0) from the plan, one evaluation each with the evaluator's
-rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, then the final cell held to the end
-of the episode). Per policy: the fraction of routes whose torso came within the success radius
-(0.3 m) of the final cell, the fraction ending within 0.5 m of it, the mean final error (m) and the
-fall rate. Writes bench/results/route_arrival.json.
+`--routes` routes drawn at random (seed 0) from the plan, `--evals` evaluations each with the
+evaluator's rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, then the final cell
+held to the end of the episode), once per `--route-actions` mode. Per policy and mode: the fraction
+of episodes whose torso came within the success radius (0.3 m) of the final cell, the fraction
+ending within 0.5 m of it, the mean final error (m) and the fall rate. Writes
+bench/results/route_arrival.json.
 """
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ class Args:
     plan: str = "results/plan_ant_maze.json"
     ckpts: tuple[str, ...] = ("results/policy.safetensors",)
     routes: int = 150
+    evals: int = 1
+    route_actions: tuple[str, ...] = ("mean",)
+    """controller modes to compare (eval_corrected.py --route-actions): mean, sample"""
     out: str = "bench/results/route_arrival.json"
 
 
@@ -50,13 +54,17 @@ def main() -> None:
     out = {"plan": args.plan, "routes": len(chosen), "policies": {}}
     for ck in args.ckpts:
         agent, _ = load_policy(ck)
-        res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, progress=False)
-        err = np.linalg.norm(res["final_xy"][:, 0] - targets, axis=1)
-        r = out["policies"][ck] = {"arrived": float((res["arrival"][:, 0] >= 0).mean()),
-                                   "final_error_below_0.5m": float((err < 0.5).mean()),
-                                   "mean_final_error_m": float(err.mean()), "fall_rate": float(res["fell"].mean())}
-        print(f"| {ck} | {100 * r['arrived']:.1f}% | {100 * r['final_error_below_0.5m']:.1f}% | "
-              f"{r['mean_final_error_m']:.2f} | {100 * r['fall_rate']:.1f}% |", flush=True)
+        for mode in args.route_actions:
+            res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3, route_actions=mode,
+                                  progress=False)
+            err = np.linalg.norm(res["final_xy"] - targets[:, None], axis=2)
+            key = ck if len(args.route_actions) == 1 else f"{ck} ({mode})"
+            r = out["policies"][key] = {"route_actions": mode, "evals": args.evals,
+                                        "arrived": float((res["arrival"] >= 0).mean()),
+                                        "final_error_below_0.5m": float((err < 0.5).mean()),
+                                        "mean_final_error_m": float(err.mean()), "fall_rate": float(res["fell"].mean())}
+            print(f"| {key} | {100 * r['arrived']:.1f}% | {100 * r['final_error_below_0.5m']:.1f}% | "
+                  f"{r['mean_final_error_m']:.2f} | {100 * r['fall_rate']:.1f}% |", flush=True)
     atomic_write(ROOT / args.out, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
     print(f"-> {args.out}")
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import eval_corrected as ec
-from baselines.elites import (EliteController, MLPPolicies, evaluate_policies, load_archive,
+from baselines.elites import (EliteController, MLPPolicies, evaluate_policies, load_archive, make_lanes,
                               policy_observation)
 from baselines.pga_me import TD3, Args, ReplayBuffer
 from envs import AntGoalSims, UserError, load_layout
@@ -76,6 +76,26 @@ def test_slot_refill_gives_each_policy_the_same_episode(tiny_layout):
     np.testing.assert_allclose(narrow["fitness"], wide["fitness"], rtol=1e-5)
     np.testing.assert_allclose(narrow["descriptor"], wide["descriptor"], rtol=1e-5)
     assert narrow["env_steps"] == wide["env_steps"]
+
+
+def test_lanes_run_the_same_episodes_as_one_set_of_sims(tiny_layout):
+    """Two lanes in two threads, sharing the queue: each policy's episode and transitions unchanged."""
+    layout = load_layout(str(tiny_layout))
+    pol = MLPPolicies()
+    params = pol.init(7, np.random.default_rng(3))
+    params[::2] *= 40.0                    # these fall early: the lanes take policies at different times
+    lanes = make_lanes(layout, 4, 2)
+    assert [lane.num for lane in lanes] == [2, 2] and all(lane.nthread == 1 for lane in lanes)
+    one = evaluate_policies(AntGoalSims(layout, 4), pol, params, seeds=range(7), transitions=True)
+    two = evaluate_policies(lanes, pol, params, seeds=range(7), transitions=True)
+    assert one["env_steps"] == two["env_steps"] == len(two["obs"])
+    for k in ("fitness", "descriptor", "obs", "action", "reward", "next_obs", "terminated"):
+        np.testing.assert_array_equal(one[k], two[k], err_msg=k)
+    # ordered by policy, then step: policy 0's episode (it falls) comes first, its steps chained
+    k = int(np.argmax(two["terminated"])) + 1
+    assert 1 < k < len(two["obs"])
+    np.testing.assert_array_equal(two["obs"][1:k], two["next_obs"][:k - 1])
+    assert two["reward"][:k].sum() == pytest.approx(two["fitness"][0])
 
 
 def test_training_rollout_and_corrected_eval_agree(tiny_layout):
