@@ -96,6 +96,12 @@ class Args:
 
 
 
+def torso_up(qpos: np.ndarray) -> np.ndarray:
+    """z component (n,) of the torso's up axis in the world frame, from qpos (n, 15): 1 upright, < 0 on its back."""
+    x, y = qpos[:, 4], qpos[:, 5]
+    return 1.0 - 2.0 * (x * x + y * y)
+
+
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
                  lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
     """Route following with a look-ahead that never cuts a corner of the path.
@@ -182,8 +188,10 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     `controller.begin(sims, units)` is told which unit runs in each env of a batch after the reset;
     `controller.act(sims, a)` returns the actions (n, 8) of the live envs `a`. Env k starts with the
     same reset noise for every unit. Returns objective (U, N), final_xy (U, N, 2), fell (U, N),
-    arrival (U, N): the first step with the torso within the success radius of the target (-1:
-    never); env_steps, the steps simulated.
+    flipped (U, N): alive at the end but on its back (a torso height inside the healthy range does
+    not end the episode, so a flipped ant lies there to the end), arrival (U, N): the first step
+    with the torso within the success radius of the target (-1: never); env_steps, the steps
+    simulated.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     U, N, T = len(targets), num_evals, layout.episode_length
@@ -192,6 +200,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     final_xy = np.zeros((U, N, 2))
     fell = np.zeros((U, N), dtype=bool)
     arrival = np.full((U, N), -1)
+    flipped = np.zeros((U, N), dtype=bool)
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
@@ -220,13 +229,16 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 first = a[near & (arrived[a] < 0)]
                 arrived[first] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
+            up = torso_up(sims.qpos(idx))
             for e, (u, k) in enumerate(chunk):
                 objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
+                flipped[u, k] = alive[e] and up[e] < 0.0
             bar.update(len(chunk))
     finally:
         bar.close()
         sims.close()
-    return {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival, "env_steps": env_steps}
+    return {"objective": objective, "final_xy": final_xy, "fell": fell, "flipped": flipped, "arrival": arrival,
+            "env_steps": env_steps}
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
@@ -272,6 +284,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         "filled_cells": int(stats.num_elites),
         "evaluated_cells": len(cells),
         "fall_rate": float(res["fell"].mean()) if len(cells) else 0.0,
+        "flip_rate": float(res["flipped"].mean()) if len(cells) and "flipped" in res else 0.0,
         # judged against the geometry (the planner never saw it): filled cells among the reachable ones
         "reachable_cells": int(reachable.sum()),
         "coverage_of_reachable": float((filled & reachable).sum() / max(reachable.sum(), 1)),

@@ -5,7 +5,7 @@
 
 For each maze: cells reachable by geometry (envs.ground_truth), cells the planner mapped, the
 corrected coverage of the reachable cells, DEM and the planning time. Writes
-results/generalization.{json,md} and results/plan_<maze>.png.
+results/generalization.{json,md} and results/plan_<maze>.png (`--figures`).
 """
 from __future__ import annotations
 
@@ -38,6 +38,8 @@ class Args:
     num_evals: int = 2
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
+    figures: str = "results"
+    """folder for the plan_<maze>.png drawings"""
 
 
 def pct(a: int, b: int) -> str:
@@ -69,8 +71,8 @@ def main() -> None:
         sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", str(plan),
            "--journal", str(work / f"plan_{name}.journal.jsonl"))
         plan_time = time.time() - t0
-        (ROOT / "results").mkdir(exist_ok=True)
-        (ROOT / "results" / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
+        (ROOT / args.figures).mkdir(parents=True, exist_ok=True)
+        (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
         metrics = work / f"metrics_{name}.json"
         sh("eval_corrected.py", "--plan", str(plan), "--num-evals", str(args.num_evals), "--out", str(metrics),
            "--figures", str(work))

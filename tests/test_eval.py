@@ -159,3 +159,23 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     # plain rule: look-ahead equal to the success radius steers at the next waypoint
     _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
+
+
+def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
+    import mujoco
+
+    class FlipAtStart:
+        def begin(self, sims, units):
+            for i in range(len(units)):
+                if units[i] == 1:                                   # unit 1 starts on its back
+                    sims.datas[i].qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]
+                    mujoco.mj_forward(sims.model, sims.datas[i])
+
+        def act(self, sims, a):
+            return np.zeros((len(a), 8))
+
+    layout = load_layout("ant_trap")
+    assert ec.torso_up(np.array([[0, 0, 0.5, 1, 0, 0, 0] + [0] * 8]))[0] == pytest.approx(1.0)
+    res = ec.evaluate_units(FlipAtStart(), layout, np.zeros((2, 2)), 2, success_radius=0.5, progress=False)
+    np.testing.assert_array_equal(res["flipped"], [[False, False], [True, True]])
+    assert not res["fell"].any()
