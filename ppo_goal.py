@@ -80,6 +80,9 @@ class Args:
     """with resampling, keep a reached goal this many more steps before drawing the next, so the
     policy learns to stop on a goal and stay there (as the evaluation's final cell needs); 0 draws
     the next goal at once"""
+    terminate_on_flip: bool = False
+    """end an episode when the ant turns onto its back (its torso height stays in the healthy range,
+    so otherwise it lies there, alive bonus and all, to the end of the episode)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -172,7 +175,7 @@ def main() -> None:
     envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
                             success_radius=args.success_radius, resample_goal_on_success=args.resample_goal_on_success,
                             goal_hold_steps=args.goal_hold_steps, max_episode_steps=args.episode_length,
-                            reward_config=args.reward)
+                            reward_config=args.reward, flip_terminates=args.terminate_on_flip)
     agent = Agent(hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)

@@ -47,12 +47,15 @@ class AntGoalSims:
     reached: the goal stays put meanwhile, so that a policy learns to stop on it and stay (the
     evaluation holds the final cell as the goal for the rest of the episode). `info["goal_reached"]`
     marks the first arrival at a goal; `info["success"]` every step within the success radius.
+    With `flip_terminates`, an ant whose torso turns upside down (up axis below the horizon) is
+    unhealthy too: the layouts' height range alone lets an ant on its back live, and earn the alive
+    bonus, to the end of the episode.
     """
 
     def __init__(self, layout: Layout, num: int, *, goal_radius: float = 3.0, success_radius: float | None = None,
                  resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
                  max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
-                 integrator: str = "euler", nthread: int = 1):
+                 integrator: str = "euler", nthread: int = 1, flip_terminates: bool = False):
         self.layout = layout
         self.num = num
         self.model = build_model(layout, integrator)
@@ -63,6 +66,7 @@ class AntGoalSims:
         self.success_radius = float(layout.success_radius if success_radius is None else success_radius)
         self.resample_goal_on_success = resample_goal_on_success
         self.goal_hold_steps = int(goal_hold_steps)
+        self.flip_terminates = flip_terminates
         self.max_episode_steps = int(layout.episode_length if max_episode_steps is None else max_episode_steps)
         self.reward_config = reward_config or RewardConfig()
         self.goals = np.zeros((num, 2))
@@ -208,6 +212,8 @@ class AntGoalSims:
         finite = np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1)
         z_lo, z_hi = self.layout.healthy_z
         healthy = finite & (qpos[:, 2] >= z_lo) & (qpos[:, 2] <= z_hi)
+        if self.flip_terminates:   # on its back the torso height stays in range, and the ant never gets up
+            healthy &= 1.0 - 2.0 * (qpos[:, 4] ** 2 + qpos[:, 5] ** 2) > 0.0
         dist = np.linalg.norm(self.goals[idx] - xy, axis=1)
         success = dist < self.success_radius
         terms = goal_reward_terms(self.reward_config, dist, dist_before, action, qpos[:, 3:7], qvel[:, 3:6],
@@ -338,10 +344,11 @@ class AntGoalVectorEnv(VectorEnv):
                  goal_radius: float = 3.0, success_radius: float | None = None,
                  resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
                  max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
-                 integrator: str = "euler", **_ignored):
+                 integrator: str = "euler", flip_terminates: bool = False, **_ignored):
         self.layout = load_layout(layout)
         self.sims = AntGoalSims(self.layout, num_envs, goal_radius=goal_radius, success_radius=success_radius,
                                 resample_goal_on_success=resample_goal_on_success, goal_hold_steps=goal_hold_steps,
+                                flip_terminates=flip_terminates,
                                 max_episode_steps=max_episode_steps, reward_config=reward_config,
                                 integrator=integrator, nthread=nthread)
         self.num_envs = num_envs

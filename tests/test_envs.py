@@ -364,6 +364,19 @@ def test_reached_goal_is_held_for_goal_hold_steps_then_resampled():
     assert kept == [True, True, True, True, False, False]       # 4 held steps after arrival, then a new goal
 
 
+
+@pytest.mark.parametrize("flip_terminates", [False, True])
+def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_terminates):
+    import mujoco
+    vec = AntGoalVectorEnv(2, "ant_open", nthread=1, flip_terminates=flip_terminates)
+    vec.reset(seed=0)
+    d = vec.sims.datas[1]
+    d.qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]          # upside down, torso height inside the healthy range
+    mujoco.mj_forward(vec.model, d)
+    _, _, terminated, _, _ = vec.step(np.zeros((2, 8)))
+    assert list(terminated) == [False, flip_terminates]
+
+
 # --- bad input ----------------------------------------------------------------------------------
 def test_unknown_env_name_lists_the_known_ones(capsys):
     with pytest.raises(LayoutError) as err:
