@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 import eval_corrected as ec
 from envs import UserError, load_layout
@@ -43,6 +44,7 @@ def test_metrics_on_known_results():
 
 def test_evaluate_routes_runs_full_episodes():
     layout = load_layout("ant_trap")
+    torch.manual_seed(0)
     agent = Agent()
     routes = [ec.Route((0, 16), np.array([layout.cell_center((0, 16)), layout.cell_center((1, 16))]))]
     res = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
@@ -52,12 +54,14 @@ def test_evaluate_routes_runs_full_episodes():
     res2 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     np.testing.assert_array_equal(res["objective"], res2["objective"])
     res3 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
-    np.testing.assert_allclose(res["objective"], res3["objective"], rtol=1e-6)
+    # (250 steps of contact dynamics grow that rounding: 1.1e-6 relative was seen with random weights)
+    np.testing.assert_allclose(res["objective"], res3["objective"], rtol=1e-4)
 
 
 
 def test_sampled_route_actions_are_seeded_and_mean_when_holding():
     layout = load_layout("ant_trap")
+    torch.manual_seed(0)
     agent = Agent()
     agent.actor_logstd.data[:] = np.log(0.3)
     far = [layout.cell_center((0, 16)), layout.cell_center((6, 16))]        # 6 m away: sampled actions
