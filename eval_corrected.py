@@ -33,6 +33,7 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
+from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
 METHOD = "GCRL + Dijkstra"
@@ -94,12 +95,6 @@ class Args:
     nthread: int = 2
     seed: int = 0
 
-
-
-def torso_up(qpos: np.ndarray) -> np.ndarray:
-    """z component (n,) of the torso's up axis in the world frame, from qpos (n, 15): 1 upright, < 0 on its back."""
-    x, y = qpos[:, 4], qpos[:, 5]
-    return 1.0 - 2.0 * (x * x + y * y)
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
@@ -229,7 +224,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 first = a[near & (arrived[a] < 0)]
                 arrived[first] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
-            up = torso_up(sims.qpos(idx))
+            up = torso_up(sims.qpos(idx)[:, 3:7])
             for e, (u, k) in enumerate(chunk):
                 objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
                 flipped[u, k] = alive[e] and up[e] < 0.0

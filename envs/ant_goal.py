@@ -20,7 +20,7 @@ from gymnasium.vector.utils import batch_space
 
 from envs.layout import Layout, load_layout
 from envs.model import FRAME_SKIP, build_model
-from envs.reward import RewardConfig, goal_reward_terms, task_reward
+from envs.reward import RewardConfig, goal_reward_terms, task_reward, torso_up
 
 OBS_DIM = 29
 ACT_DIM = 8
@@ -213,7 +213,7 @@ class AntGoalSims:
         z_lo, z_hi = self.layout.healthy_z
         healthy = finite & (qpos[:, 2] >= z_lo) & (qpos[:, 2] <= z_hi)
         if self.flip_terminates:   # on its back the torso height stays in range, and the ant never gets up
-            healthy &= 1.0 - 2.0 * (qpos[:, 4] ** 2 + qpos[:, 5] ** 2) > 0.0
+            healthy &= torso_up(qpos[:, 3:7]) > 0.0
         dist = np.linalg.norm(self.goals[idx] - xy, axis=1)
         success = dist < self.success_radius
         terms = goal_reward_terms(self.reward_config, dist, dist_before, action, qpos[:, 3:7], qvel[:, 3:6],

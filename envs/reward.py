@@ -39,6 +39,12 @@ def roll_pitch(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return roll, pitch
 
 
+def torso_up(quat: np.ndarray) -> np.ndarray:
+    """z component (...) of the torso's up axis in the world frame, from quaternions (..., 4) in
+    (w, x, y, z) order: 1 upright, below 0 on its back."""
+    return 1.0 - 2.0 * (quat[..., 1] ** 2 + quat[..., 2] ** 2)
+
+
 def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarray, action: np.ndarray,
                       quat: np.ndarray, angvel: np.ndarray, healthy: np.ndarray, success: np.ndarray,
                       dt: float) -> dict[str, np.ndarray]:

@@ -10,6 +10,7 @@ import torch
 
 import eval_corrected as ec
 from envs import UserError, load_layout
+from envs.reward import torso_up
 from policy import Agent, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,7 +180,8 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
             return np.zeros((len(a), 8))
 
     layout = load_layout("ant_trap")
-    assert ec.torso_up(np.array([[0, 0, 0.5, 1, 0, 0, 0] + [0] * 8]))[0] == pytest.approx(1.0)
+    assert torso_up(np.array([1.0, 0, 0, 0])) == pytest.approx(1.0)
+    assert torso_up(np.array([0.0, 1, 0, 0])) == pytest.approx(-1.0)      # 180 degrees about x
     res = ec.evaluate_units(FlipAtStart(), layout, np.zeros((2, 2)), 2, success_radius=0.5, progress=False)
     np.testing.assert_array_equal(res["flipped"], [[False, False], [True, True]])
     assert not res["fell"].any()
