@@ -45,8 +45,9 @@ class AntGoalSims:
     through `set_goal`); with `resample_goal_on_success`, a new goal is drawn around the torso
     each time one is reached, or, with `goal_hold_steps` = K > 0, K steps after it was first
     reached: the goal stays put meanwhile, so that a policy learns to stop on it and stay (the
-    evaluation holds the final cell as the goal for the rest of the episode). `info["goal_reached"]`
-    marks the first arrival at a goal; `info["success"]` every step within the success radius.
+    evaluation holds the final cell as the goal for the rest of the episode). With resampling,
+    `info["goal_reached"]` marks the first arrival at a goal (without, it equals `success`);
+    `info["success"]` marks every step within the success radius.
     With `flip_terminates`, an ant whose torso turns upside down (up axis below the horizon) is
     unhealthy too: the layouts' height range alone lets an ant on its back live, and earn the alive
     bonus, to the end of the episode.
