@@ -344,8 +344,9 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             probes_replayed += len(finished) - len(fresh)
             if journal is not None and fresh:
                 for p in fresh:
-                    journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success, "steps": sum(p.trial_steps),
-                                              "trial_steps": p.trial_steps, "trial_success": p.trial_success,
+                    journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success,
+                                              "steps": sum(p.trial_steps), "trial_steps": p.trial_steps,
+                                              "trial_success": p.trial_success,
                                               "state": _encode(p.end_state) if p.success else None}) + "\n")
                 journal.flush()
             for p in finished:     # slot order: deterministic, so that a replay yields the same plan

@@ -279,7 +279,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         "filled_cells": int(stats.num_elites),
         "evaluated_cells": len(cells),
         "fall_rate": float(res["fell"].mean()) if len(cells) else 0.0,
-        "flip_rate": float(res["flipped"].mean()) if len(cells) and "flipped" in res else 0.0,
+        "flip_rate": float(res["flipped"].mean()) if len(cells) else 0.0,
         # judged against the geometry (the planner never saw it): filled cells among the reachable ones
         "reachable_cells": int(reachable.sum()),
         "coverage_of_reachable": float((filled & reachable).sum() / max(reachable.sum(), 1)),
@@ -293,6 +293,12 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
 
 def routes_from_plan(plan: dict) -> list[Route]:
     return [Route(tuple(c["index"]), np.asarray(c["path"], dtype=float)) for c in plan["cells"] if c["reached"]]
+
+
+def sample_routes(routes: list[Route], n: int, seed: int = 0) -> list[Route]:
+    """`n` of the routes (all if fewer), drawn without replacement: the same ones for a seed."""
+    rng = np.random.default_rng(seed)
+    return [routes[i] for i in rng.choice(len(routes), min(n, len(routes)), replace=False)]
 
 
 def load_plan(path: str) -> dict:

@@ -62,11 +62,12 @@ def evaluate_goal_reaching(agent: Agent, layout, distances, goals_per_distance: 
                 arrived_before = steps[g] > 0
                 steps[g[info["success"] & ~arrived_before]] = t
                 inside[g[arrived_before]] += info["success"][arrived_before]
-                fell[g[term & ~arrived_before & ~info["success"]]] = True
                 arrived = steps[g] > 0
-                held = arrived & ((t - steps[g] >= hold_steps) | term)
-                final_distance[g[held]] = info["distance"][held]
-                done = term | (arrived & (t - steps[g] >= hold_steps)) | (~arrived & (t >= max_steps))
+                fell[g[term & ~arrived]] = True
+                held_out = arrived & (t - steps[g] >= hold_steps)
+                hold_ended = held_out | (arrived & term)
+                final_distance[g[hold_ended]] = info["distance"][hold_ended]
+                done = term | held_out | (~arrived & (t >= max_steps))
                 active = active[~done]
                 if not len(active):
                     break

@@ -49,7 +49,7 @@ def main() -> None:
         for mode, sims in (("lanes", make_lanes(layout, slots, 2)), ("pool", [AntGoalSims(layout, slots, nthread=2)])):
             steps, t0 = 0, time.perf_counter()
             for r in range(a.rounds):
-                res = evaluate_policies(sims if mode == "lanes" else sims[0], policies, policies.init(a.batch, rng),
+                res = evaluate_policies(sims, policies, policies.init(a.batch, rng),
                                         seeds=range(r * a.batch, (r + 1) * a.batch))
                 steps += res["env_steps"]
             wall = time.perf_counter() - t0

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from envs import run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import evaluate_routes, load_plan, routes_from_plan  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -47,9 +47,7 @@ def main() -> None:
     torch.set_num_threads(1)
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"])
-    routes = routes_from_plan(plan)
-    rng = np.random.default_rng(0)
-    chosen = [routes[i] for i in rng.choice(len(routes), min(args.routes, len(routes)), replace=False)]
+    chosen = sample_routes(routes_from_plan(plan), args.routes)
     targets = np.array([r.waypoints[-1] for r in chosen])
     out = {"plan": args.plan, "routes": len(chosen), "policies": {}}
     for ck in args.ckpts:

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 from envs import run_cli  # noqa: E402
 from envs.ground_truth import wall_clearance  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import evaluate_routes, load_plan, routes_from_plan  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
 from policy import load_policy  # noqa: E402
 
 
@@ -43,9 +43,7 @@ def main() -> None:
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"])
     agent, _ = load_policy(args.ckpt)
-    routes = routes_from_plan(plan)
-    rng = np.random.default_rng(0)
-    chosen = [routes[i] for i in rng.choice(len(routes), min(args.routes, len(routes)), replace=False)]
+    chosen = sample_routes(routes_from_plan(plan), args.routes)
     res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, progress=False)
     ends = Counter()
     for r, end in zip(chosen, res["final_xy"][:, 0]):

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import Route, evaluate_routes, load_plan  # noqa: E402
+from eval_corrected import Route, evaluate_routes, load_plan, sample_routes  # noqa: E402
 from goal_reaching import evaluate_goal_reaching  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
@@ -47,10 +47,9 @@ def main() -> None:
     layout = layout_from_dict(plan["layout"], args.plan)
     agent, meta = load_policy(args.ckpt or plan["ckpt"])
     radius = float(plan.get("success_radius", 0.5))
-    rng = np.random.default_rng(0)
-    cands = [c for c in plan["cells"] if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
-    pick = [cands[i] for i in rng.choice(len(cands), min(args.routes, len(cands)), replace=False)]
-    routes = [Route(tuple(c["index"]), np.asarray(c["path"])) for c in pick]
+    cands = [Route(tuple(c["index"]), np.asarray(c["path"])) for c in plan["cells"]
+             if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
+    routes = sample_routes(cands, args.routes)
     length = np.array([np.linalg.norm(np.diff(np.vstack([layout.start, r.waypoints]), axis=0), axis=1).sum()
                        for r in routes])
     straight = evaluate_goal_reaching(agent, layout, [args.straight], 100, success_radius=radius,

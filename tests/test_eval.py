@@ -24,10 +24,12 @@ def test_metrics_on_known_results():
     # routes 0 and 1 both end in cell (0, 16): they compete, the better objective stays
     final_xy = np.stack([np.stack([c0, c0 + 0.1]), np.stack([c0, c0]), np.stack([c2, c2])])
     objective = np.array([[100.0, 200.0], [50.0, 50.0], [-10.0, 10.0]])
-    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool)}
+    flipped = np.array([[False, False], [False, True], [False, False]])
+    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool), "flipped": flipped}
     m, archive, dem_grid = ec.corrected_metrics(layout, [r.cell for r in routes], res, "mean")
     offset = 3.38 * 250
     assert m["filled_cells"] == 2
+    assert m["fall_rate"] == 0.0 and m["flip_rate"] == pytest.approx(1 / 6)
     assert m["coverage"] == pytest.approx(2 / 1024)
     assert m["qd_score"] == pytest.approx((150.0 + offset) + (0.0 + offset))
     assert m["best"] == pytest.approx(150.0 + offset)

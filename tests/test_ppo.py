@@ -391,6 +391,13 @@ def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
         train(monkeypatch, tmp_path, "--run-name", "x", flag, "0")
 
 
+class Still:
+    """Stand-in policy for the stand-in physics below: the actions do not matter there."""
+
+    def act(self, obs):
+        return np.zeros((len(obs), 8))
+
+
 class ConstantSpeedSims(__import__("envs").AntGoalSims):
     """Stand-in physics: the torso glides straight at the goal at SPEED m/s, upright, whatever the action."""
     SPEED = 0.9
@@ -406,10 +413,6 @@ class ConstantSpeedSims(__import__("envs").AntGoalSims):
 
 def test_goal_reaching_speed_is_exact_on_a_constant_speed_stand_in():
     from goal_reaching import evaluate_goal_reaching
-
-    class Still:
-        def act(self, obs):
-            return np.zeros((len(obs), 8))
 
     res = evaluate_goal_reaching(Still(), "ant_open", [2.5, 1.5], 20, success_radius=0.5, max_steps=200,
                                  sims_class=ConstantSpeedSims, batch=8)
@@ -439,10 +442,6 @@ class StraightLineSims(ConstantSpeedSims):
 
 def test_goal_reaching_hold_measures_how_the_ant_stays_on_its_goal():
     from goal_reaching import evaluate_goal_reaching
-
-    class Still:
-        def act(self, obs):
-            return np.zeros((len(obs), 8))
 
     d0, hold, step = 2.5, 30, 0.9 * 0.05
     arrive = int(np.ceil((d0 - 0.5) / step))
