@@ -1,0 +1,64 @@
+"""How routes fail, per policy: arrival, falls and flips along the same sampled routes of a plan.
+
+    python bench/route_flips.py --plan runs/generalization/plan_ant_zigzag.json \
+        --ckpts results/policy.safetensors results/study_ft_hold100.safetensors
+
+`--routes` routes drawn at random (seed 0, `eval_corrected.sample_routes`), `--evals` evaluations
+each with the evaluator's rule (`eval_corrected.evaluate_routes`). Per policy: the fraction of
+episodes that came within 0.3 m of the final cell, ended within 0.5 m of it, ended by a fall, or
+ended alive on the ant's back (`flipped`); and the worst single evaluation's fraction of routes
+that fell or flipped (every unit's evaluation k starts from the same reset noise, so routes that
+share a stretch fail together). Writes `--out` (JSON).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import run_cli  # noqa: E402
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
+from policy import atomic_write, load_policy  # noqa: E402
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_trap.json"
+    ckpts: tuple[str, ...] = ("results/policy.safetensors",)
+    routes: int = 40
+    evals: int = 4
+    out: str = "bench/results/route_flips.json"
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"])
+    chosen = sample_routes(routes_from_plan(plan), args.routes)
+    targets = np.array([r.waypoints[-1] for r in chosen])
+    out = {"plan": args.plan, "routes": len(chosen), "evals": args.evals, "policies": {}}
+    for ck in args.ckpts:
+        agent, _ = load_policy(ck)
+        res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3, progress=False)
+        err = np.linalg.norm(res["final_xy"] - targets[:, None], axis=2)
+        r = out["policies"][ck] = {
+            "arrived": float((res["arrival"] >= 0).mean()), "final_error_below_0.5m": float((err < 0.5).mean()),
+            "fell": float(res["fell"].mean()), "flipped": float(res["flipped"].mean()),
+            "worst_eval_fell_or_flipped": float((res["fell"] | res["flipped"]).mean(axis=0).max())}
+        print(f"| {ck} | {layout.name} | {100 * r['arrived']:.1f}% | {100 * r['fell']:.1f}% | "
+              f"{100 * r['flipped']:.1f}% | {100 * r['worst_eval_fell_or_flipped']:.0f}% |", flush=True)
+    atomic_write(ROOT / args.out, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+
+
+if __name__ == "__main__":
+    run_cli(main)
