@@ -83,6 +83,12 @@ class Args:
     terminate_on_flip: bool = False
     """end an episode when the ant turns onto its back (its torso height stays in the healthy range,
     so otherwise it lies there, alive bonus and all, to the end of the episode)"""
+    random_starts: bool = False
+    """start each episode at a random wall-free point of the layout's bounds (for a layout with
+    walls: the ant then meets them everywhere, not only near the start)"""
+    goals_in_sight: bool = False
+    """draw only goals clear of walls with a straight, clear path from the ant, as a planned
+    route's next waypoint is (no effect without walls)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -175,7 +181,8 @@ def main() -> None:
     envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
                             success_radius=args.success_radius, resample_goal_on_success=args.resample_goal_on_success,
                             goal_hold_steps=args.goal_hold_steps, max_episode_steps=args.episode_length,
-                            reward_config=args.reward, flip_terminates=args.terminate_on_flip)
+                            reward_config=args.reward, flip_terminates=args.terminate_on_flip,
+                            random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     agent = Agent(hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)

@@ -18,6 +18,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
 from envs.layout import Layout, load_layout
 from envs.model import FRAME_SKIP, build_model
 from envs.reward import RewardConfig, goal_reward_terms, task_reward, torso_up
@@ -26,6 +27,10 @@ OBS_DIM = 29
 ACT_DIM = 8
 RESET_NOISE = 0.1                       # U(-0.1, 0.1) on hinge angles and velocities (Brax v1 ant)
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION   # everything mj_step reads, warmstart included
+START_CLEARANCE = 0.8                   # random starts keep the ant's legs off every wall (m)
+SIGHT_CLEARANCE = 0.5                   # goals in sight: the torso's straight path to the goal keeps this (m)
+CANDIDATES = 64                         # draws per random start or goal in sight, tested at once
+CLEARANCE_STEP = 0.1                    # raster spacing (m) of the wall clearance those draws look up
 REWARD_TERMS = ("reward_goal", "reward_ctrl", "reward_orientation", "reward_angvel", "reward_alive",
                 "reward_progress", "reward_success")
 
@@ -51,12 +56,19 @@ class AntGoalSims:
     With `flip_terminates`, an ant whose torso turns upside down (up axis below the horizon) is
     unhealthy too: the layouts' height range alone lets an ant on its back live, and earn the alive
     bonus, to the end of the episode.
+    With `random_starts`, each reset puts the torso at a uniform point of the layout's bounds that
+    keeps `START_CLEARANCE` from every wall, instead of the layout's start. With `goals_in_sight`,
+    a drawn goal is kept only if it keeps the ant's body radius from every wall and the straight
+    segment from the torso keeps `SIGHT_CLEARANCE`: what a planned route's next waypoint looks like
+    (the first of `CANDIDATES` draws that passes; the last draw if none does). Together they train
+    a policy on walls: on their own layouts both do nothing.
     """
 
     def __init__(self, layout: Layout, num: int, *, goal_radius: float = 3.0, success_radius: float | None = None,
                  resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
                  max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
-                 integrator: str = "euler", nthread: int = 1, flip_terminates: bool = False):
+                 integrator: str = "euler", nthread: int = 1, flip_terminates: bool = False,
+                 random_starts: bool = False, goals_in_sight: bool = False):
         self.layout = layout
         self.num = num
         self.model = build_model(layout, integrator)
@@ -68,6 +80,9 @@ class AntGoalSims:
         self.resample_goal_on_success = resample_goal_on_success
         self.goal_hold_steps = int(goal_hold_steps)
         self.flip_terminates = flip_terminates
+        self.random_starts = random_starts
+        self.goals_in_sight = goals_in_sight and bool(layout.walls or layout.boxes)
+        self._clearance_raster = None
         self.max_episode_steps = int(layout.episode_length if max_episode_steps is None else max_episode_steps)
         self.reward_config = reward_config or RewardConfig()
         self.goals = np.zeros((num, 2))
@@ -156,9 +171,44 @@ class AntGoalSims:
         return np.arange(self.num) if idx is None else np.atleast_1d(np.asarray(idx, dtype=np.int64))
 
     def _disc_goal(self, i: int, center) -> np.ndarray:
-        r = self.goal_radius * np.sqrt(self.rngs[i].uniform())
-        a = self.rngs[i].uniform(0.0, 2.0 * np.pi)
-        return np.asarray(center) + r * np.array([np.cos(a), np.sin(a)])
+        n = CANDIDATES if self.goals_in_sight else 1
+        r = self.goal_radius * np.sqrt(self.rngs[i].uniform(size=n))
+        a = self.rngs[i].uniform(0.0, 2.0 * np.pi, size=n)
+        goals = np.asarray(center, dtype=float) + r[:, None] * np.stack([np.cos(a), np.sin(a)], 1)
+        if n == 1:
+            return goals[0]
+        t = np.linspace(0.0, 1.0, 16)
+        seg = center + t[None, :, None] * (goals - center)[:, None, :]          # (n, 16, 2)
+        sight = self._clearance(seg.reshape(-1, 2)).reshape(n, len(t))
+        ok = (sight.min(1) > SIGHT_CLEARANCE) & (sight[:, -1] > ANT_BODY_RADIUS)
+        return goals[np.argmax(ok)] if ok.any() else goals[-1]
+
+    def _clearance(self, pts: np.ndarray) -> np.ndarray:
+        """Wall clearance (n,) of points (n, 2), from a raster over the bounds plus the goal radius
+        (exact `wall_clearance` is ~1 ms per 1000 points on a 30-wall layout; goals are drawn
+        every few steps per env). Points off the raster get the exact value."""
+        if self._clearance_raster is None:
+            pad = self.goal_radius + 1.0
+            lo = np.asarray(self.layout.low) - pad
+            shape = np.ceil((np.asarray(self.layout.high) + pad - lo) / CLEARANCE_STEP).astype(int) + 1
+            grid = lo + CLEARANCE_STEP * np.stack(np.meshgrid(*map(np.arange, shape), indexing="ij"), -1)
+            self._clearance_raster = lo, wall_clearance(self.layout, grid.reshape(-1, 2)).reshape(shape)
+        lo, raster = self._clearance_raster
+        ij = np.rint((pts - lo) / CLEARANCE_STEP).astype(int)
+        inside = ((ij >= 0) & (ij < raster.shape)).all(1)
+        out = np.empty(len(pts))
+        out[inside] = raster[ij[inside, 0], ij[inside, 1]]
+        if not inside.all():
+            out[~inside] = wall_clearance(self.layout, pts[~inside])
+        return out
+
+    def _random_start(self, i: int) -> np.ndarray:
+        low, high = np.asarray(self.layout.low), np.asarray(self.layout.high)
+        while True:
+            xy = self.rngs[i].uniform(low, high, size=(CANDIDATES, 2))
+            ok = self._clearance(xy) > START_CLEARANCE
+            if ok.any():
+                return xy[np.argmax(ok)]
 
     # --- reset and step ------------------------------------------------------------------------
     def reset(self, idx=None, goals=None) -> None:
@@ -167,6 +217,8 @@ class AntGoalSims:
         for k, i in enumerate(self._idx(idx)):
             d, rng = self.datas[i], self.rngs[i]
             mujoco.mj_resetData(m, d)
+            if self.random_starts:
+                d.qpos[:2] = self._random_start(i)
             d.qpos[7:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nq - 7)
             d.qvel[6:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nv - 6)
             mujoco.mj_forward(m, d)
@@ -345,13 +397,14 @@ class AntGoalVectorEnv(VectorEnv):
                  goal_radius: float = 3.0, success_radius: float | None = None,
                  resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
                  max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
-                 integrator: str = "euler", flip_terminates: bool = False, **_ignored):
+                 integrator: str = "euler", flip_terminates: bool = False, random_starts: bool = False,
+                 goals_in_sight: bool = False, **_ignored):
         self.layout = load_layout(layout)
         self.sims = AntGoalSims(self.layout, num_envs, goal_radius=goal_radius, success_radius=success_radius,
                                 resample_goal_on_success=resample_goal_on_success, goal_hold_steps=goal_hold_steps,
-                                flip_terminates=flip_terminates,
-                                max_episode_steps=max_episode_steps, reward_config=reward_config,
-                                integrator=integrator, nthread=nthread)
+                                flip_terminates=flip_terminates, random_starts=random_starts,
+                                goals_in_sight=goals_in_sight, max_episode_steps=max_episode_steps,
+                                reward_config=reward_config, integrator=integrator, nthread=nthread)
         self.num_envs = num_envs
         self.model, self.frame_skip = self.sims.model, FRAME_SKIP
         self.single_observation_space = _observation_space()

@@ -377,6 +377,36 @@ def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_term
     assert list(terminated) == [False, flip_terminates]
 
 
+def _corridor_layout() -> envs.Layout:
+    """A 2 m wide corridor between two box walls along x (the walls' faces at y = +-1)."""
+    d = json.loads((envs.layout.LAYOUT_DIR / "ant_open.json").read_text())
+    d["boxes"] = [{"center": [0, 2], "half_size": [10, 1], "height": 1},
+                  {"center": [0, -2], "half_size": [10, 1], "height": 1}]
+    d["bounds"] = {"low": [-10, -3], "high": [10, 3]}
+    return envs.layout.layout_from_dict(d)
+
+
+def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
+    from envs.ant_goal import SIGHT_CLEARANCE, START_CLEARANCE
+    from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
+    layout = _corridor_layout()
+    sims = envs.AntGoalSims(layout, 200, random_starts=True, goals_in_sight=True)
+    sims.seed(range(200))
+    sims.reset()
+    xy, goals = sims.xy(), sims.goals
+    assert (np.abs(xy[:, 1]) < 1 - START_CLEARANCE + 0.1).all()   # in the corridor, legs clear (raster 0.1 m)
+    assert np.ptp(xy[:, 0]) > 10                                       # spread along it, not at the start
+    assert (wall_clearance(layout, goals) > ANT_BODY_RADIUS - 0.1).all()   # raster spacing 0.1 m
+    path = xy[:, None] + np.linspace(0, 1, 50)[None, :, None] * (goals - xy)[:, None]
+    assert (wall_clearance(layout, path.reshape(-1, 2)) > SIGHT_CLEARANCE - 0.1).all()
+    # Without walls, goals in sight are the plain disc draws: same goals for the same seeds.
+    plain, sight = (envs.AntGoalSims(load_layout("ant_open"), 5, goals_in_sight=g) for g in (False, True))
+    for s in (plain, sight):
+        s.seed(range(5))
+        s.reset()
+    np.testing.assert_array_equal(plain.goals, sight.goals)
+
+
 # --- bad input ----------------------------------------------------------------------------------
 def test_unknown_env_name_lists_the_known_ones(capsys):
     with pytest.raises(LayoutError) as err:
