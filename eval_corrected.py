@@ -176,13 +176,24 @@ class RouteController:
         return self.agent.act(obs, noise=noise)
 
 
+def episode_seed(seed: int, unit: int, k: int, shared_noise: bool) -> int:
+    """The reset-noise seed of unit `unit`'s episode `k`: with `shared_noise` every unit's episode k
+    starts alike (common random numbers), otherwise each (unit, k) has its own stream."""
+    if shared_noise:
+        return seed * 1_000_003 + k
+    return int(np.random.SeedSequence([seed, unit, k]).generate_state(1)[0])
+
+
 def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
-                   seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
+                   seed: int = 0, shared_noise: bool = True, batch: int = 256, nthread: int = 2,
+                   progress: bool = True) -> dict:
     """Run each of U ways to reach a cell (targets (U, 2): the cell's point, m) in `num_evals` envs.
 
     `controller.begin(sims, units)` is told which unit runs in each env of a batch after the reset;
-    `controller.act(sims, a)` returns the actions (n, 8) of the live envs `a`. Env k starts with the
-    same reset noise for every unit. Returns objective (U, N), final_xy (U, N, 2), fell (U, N),
+    `controller.act(sims, a)` returns the actions (n, 8) of the live envs `a`. With `shared_noise`
+    env k starts with the same reset noise for every unit, so routes that share a stretch share its
+    trajectory there and fail together; without, every episode is an independent draw (the same
+    expected metrics, less spread between runs). Returns objective (U, N), final_xy (U, N, 2), fell (U, N),
     flipped (U, N): alive at the end but on its back (a torso height inside the healthy range does
     not end the episode, so a flipped ant lies there to the end), arrival (U, N): the first step
     with the torso within the success radius of the target (-1: never); env_steps, the steps
@@ -206,7 +217,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
             chunk = episodes[lo:lo + sims.num]
             idx = np.arange(len(chunk))
             units = np.array([u for u, _ in chunk])
-            sims.seed([seed * 1_000_003 + k for _, k in chunk], idx)
+            sims.seed([episode_seed(seed, u, k, shared_noise) for u, k in chunk], idx)
             sims.reset(idx, goals=targets[units])
             controller.begin(sims, units)
             ret = np.zeros(len(chunk))
@@ -238,13 +249,15 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
-                    seed: int = 0, batch: int = 256, nthread: int = 2, progress: bool = True) -> dict:
+                    seed: int = 0, shared_noise: bool = True, batch: int = 256, nthread: int = 2,
+                    progress: bool = True) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(agent, routes, pass_radius, lookahead, route_actions)
     return evaluate_units(controller, layout, targets, num_evals,
-                          success_radius=success_radius, seed=seed, batch=batch, nthread=nthread, progress=progress)
+                          success_radius=success_radius, seed=seed, shared_noise=shared_noise, batch=batch,
+                          nthread=nthread, progress=progress)
 
 
 def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import random
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,7 @@ from tqdm import tqdm
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
-from policy import Agent, atomic_write, load_policy, save_policy
+from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy
 
 
 @dataclass
@@ -146,8 +146,21 @@ class RewardNormalizer:
         self.mean, self.var, self.count = (float(x) for x in state["stats"])
 
 
-def main() -> None:
+def parse_args() -> Args:
+    """The command line; with --resume, the run's own arguments (stored in its checkpoint) are the
+    defaults, so `--run-name R --resume` continues R as it was started and a flag given now overrides."""
     args = tyro.cli(Args)
+    policy_path = Path(args.runs_dir) / (args.run_name or "") / "policy.safetensors"
+    if not (args.resume and args.run_name and policy_path.exists()):
+        return args
+    stored = {k: v for k, v in read_policy_meta(policy_path).get("args", {}).items() if k in Args.__dataclass_fields__}
+    stored.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir,
+                  reward=RewardConfig(**stored.get("reward", {})), hidden=tuple(stored.get("hidden", args.hidden)))
+    return tyro.cli(Args, default=replace(Args(), **stored))
+
+
+def main() -> None:
+    args = parse_args()
     layout = load_layout(args.env)
     for name in ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "checkpoint_every",
                  "eval_every", "eval_goals", "episode_length", "nthread"):

@@ -8,7 +8,8 @@ each with the evaluator's rule (`eval_corrected.evaluate_routes`). Per policy: t
 episodes that came within 0.3 m of the final cell, ended within 0.5 m of it, ended by a fall, or
 ended alive on the ant's back (`flipped`); and the worst single evaluation's fraction of routes
 that fell or flipped (every unit's evaluation k starts from the same reset noise, so routes that
-share a stretch fail together). Writes `--out` (JSON).
+share a stretch fail together; `--independent` gives each route and evaluation its own noise,
+which makes the fractions independent trials). Writes `--out` (JSON).
 """
 from __future__ import annotations
 
@@ -36,6 +37,9 @@ class Args:
     ckpts: tuple[str, ...] = ("results/policy.safetensors",)
     routes: int = 40
     evals: int = 4
+    independent: bool = False
+    """every (route, evaluation) its own reset noise: routes that share a stretch then fail
+    independently (with the evaluator's shared noise one event fails a whole branch)"""
     out: str = "bench/results/route_flips.json"
 
 
@@ -46,10 +50,12 @@ def main() -> None:
     layout = layout_from_dict(plan["layout"])
     chosen = sample_routes(routes_from_plan(plan), args.routes)
     targets = np.array([r.waypoints[-1] for r in chosen])
-    out = {"plan": args.plan, "routes": len(chosen), "evals": args.evals, "policies": {}}
+    out = {"plan": args.plan, "routes": len(chosen), "evals": args.evals, "independent": args.independent,
+           "policies": {}}
     for ck in args.ckpts:
         agent, _ = load_policy(ck)
-        res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3, progress=False)
+        res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3,
+                              shared_noise=not args.independent, progress=False)
         err = np.linalg.norm(res["final_xy"] - targets[:, None], axis=2)
         r = out["policies"][ck] = {
             "arrived": float((res["arrival"] >= 0).mean()), "final_error_below_0.5m": float((err < 0.5).mean()),

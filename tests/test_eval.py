@@ -187,3 +187,19 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
     res = ec.evaluate_units(FlipAtStart(), layout, np.zeros((2, 2)), 2, success_radius=0.5, progress=False)
     np.testing.assert_array_equal(res["flipped"], [[False, False], [True, True]])
     assert not res["fell"].any()
+
+
+@pytest.mark.parametrize("shared_noise", [True, False])
+def test_shared_noise_starts_every_unit_alike_and_independent_noise_does_not(shared_noise):
+    class Still:
+        def begin(self, sims, units):
+            pass
+
+        def act(self, sims, a):
+            return np.zeros((len(a), 8))
+
+    res = ec.evaluate_units(Still(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
+                            shared_noise=shared_noise, progress=False)
+    xy = res["final_xy"]                                           # (unit, eval, 2); only the noise moves it
+    assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ either way
+    assert np.allclose(xy[0], xy[1]) == np.allclose(xy[0], xy[2]) == shared_noise

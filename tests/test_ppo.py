@@ -117,11 +117,13 @@ def test_smoke_run_mcap_decodes(smoke_run):
 # --- --resume ------------------------------------------------------------------------------------------
 def test_resume_continues_step_count_and_log(smoke_run, tmp_path, monkeypatch, capsys):
     run = copy_run(smoke_run, tmp_path / "runs")
-    train(monkeypatch, run.parent, "--run-name", "smoke", "--resume", "--total-timesteps", str(SMOKE_STEPS + 512),
-          "--episode-length", "50")
+    # Only the new budget on the command line: the run's own --episode-length 50 comes from its checkpoint.
+    train(monkeypatch, run.parent, "--run-name", "smoke", "--resume", "--total-timesteps", str(SMOKE_STEPS + 512))
     assert f"resuming {run} at step {SMOKE_STEPS:,}" in capsys.readouterr().out
     _, meta = load_policy(run / "policy.safetensors")
     assert meta["global_step"] == SMOKE_STEPS + 512
+    assert meta["args"]["episode_length"] == 50 and meta["args"]["total_timesteps"] == SMOKE_STEPS + 512
+    assert json.loads((run / "args.json").read_text())["episode_length"] == 50
     updates = [m["global_step"] for t, m in mcap_messages(run / "metrics.mcap") if t == "train/update"]
     # The first run's 16 updates are still there, followed by the 4 new ones.
     assert updates == list(range(128, SMOKE_STEPS + 512 + 1, 128))
