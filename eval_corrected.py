@@ -91,6 +91,11 @@ class Args:
     """actions while following a route: the policy's samples until within --hold-radius of the
     final cell, then its mean ("sample"), or its mean throughout ("mean")"""
     hold_radius: float = HOLD_RADIUS
+    shared_noise: bool = False
+    """environment k starts with the same reset noise for every cell (common random numbers; the
+    protocol of the tables before session 6). Default: every (cell, environment) its own noise:
+    with shared noise, routes that share a stretch fail there together, so few environments give
+    the same expected metrics with a much larger spread between runs (BENCHMARKS.md)"""
     batch: int = 256
     nthread: int = 2
     seed: int = 0
@@ -435,11 +440,13 @@ def main() -> None:
         raise UserError(f"'{args.archive or args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
     t0 = time.time()
     res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
-                         seed=args.seed, batch=args.batch, nthread=args.nthread)
+                         seed=args.seed, shared_noise=args.shared_noise, batch=args.batch,
+                         nthread=args.nthread)
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
     row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate,
-           "episode_length": layout.episode_length, **source, "wall_time_s": wall}
+           "episode_length": layout.episode_length, **source, "wall_time_s": wall,
+           "reset_noise": "shared" if args.shared_noise else "independent"}
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
     table.setdefault(layout.name, {})[method] = row

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT))
 from envs import load_layout  # noqa: E402
 from envs.generate import generate_layout  # noqa: E402
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells  # noqa: E402
-from policy import atomic_write  # noqa: E402
+from policy import atomic_write, read_policy_meta  # noqa: E402
 
 
 @dataclass
@@ -36,6 +36,9 @@ class Args:
     """generated mazes, rooms 'RxC' (seed = index)"""
     cell: float = 4.0
     num_evals: int = 2
+    shared_noise: bool = False
+    """eval_corrected --shared-noise (the protocol before session 6); default: every (cell,
+    evaluation) its own reset noise"""
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
     figures: str = "results"
@@ -75,7 +78,7 @@ def main() -> None:
         (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
         metrics = work / f"metrics_{name}.json"
         sh("eval_corrected.py", "--plan", str(plan), "--num-evals", str(args.num_evals), "--out", str(metrics),
-           "--figures", str(work))
+           "--figures", str(work), *(["--shared-noise"] if args.shared_noise else []))
         row = json.loads(metrics.read_text())[layout.name]["GCRL + Dijkstra"]
         p = json.loads(plan.read_text())
         reach, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
@@ -87,13 +90,16 @@ def main() -> None:
                       "coverage_of_reachable_slim": row["coverage_of_reachable_slim"],
                       "dem": row["dem"], "planning_time_s": plan_time, "probes": p["probes"],
                       "episode_length": layout.episode_length, "num_evals": args.num_evals,
+                      "reset_noise": row["reset_noise"],
                       "eval_time_s": row["wall_time_s"]}
         print(name, rows[name], flush=True)
     out = ROOT / args.out
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps({"ckpt": args.ckpt, "mazes": rows}, indent=2)))
     lines = ["# Generalization: new mazes by re-planning only", "",
-             f"Policy `{args.ckpt}` (trained on the open floor only); `python bench/generalization.py`. "
-             f"Corrected coverage over {args.num_evals} evaluations per cell. Reachable cells are judged from "
+             f"Policy `{args.ckpt}` (trained on `{read_policy_meta(ROOT / args.ckpt)['env']}`); "
+             f"`python bench/generalization.py{' --shared-noise' if args.shared_noise else ''}`. "
+             f"Corrected coverage over {args.num_evals} evaluations per cell"
+             f"{', evaluation k with the same reset noise for every cell' if args.shared_noise else ', each with its own reset noise'}. Reachable cells are judged from "
              f"the geometry for the ant's measured radius, {ANT_BODY_RADIUS} m with its legs "
              f"(`bench/wall_clearance.py`), and, in brackets, for a slim {SLIM_BODY_RADIUS} m body (torso and "
              "hips), which admits cells closer to walls than the ant reaches.", "",
