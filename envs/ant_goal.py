@@ -18,6 +18,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from envs.errors import UserError
 from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
 from envs.layout import Layout, load_layout
 from envs.model import FRAME_SKIP, build_model
@@ -60,8 +61,8 @@ class AntGoalSims:
     keeps `START_CLEARANCE` from every wall, instead of the layout's start. With `goals_in_sight`,
     a drawn goal is kept only if it keeps the ant's body radius from every wall and the straight
     segment from the torso keeps `SIGHT_CLEARANCE`: what a planned route's next waypoint looks like
-    (the first of `CANDIDATES` draws that passes; the last draw if none does). Together they train
-    a policy on walls: on their own layouts both do nothing.
+    (the first of `CANDIDATES` draws that passes; the last draw if none does; without walls, the
+    plain disc draw). Together they train a policy among walls (`envs/layouts/ant_walls.json`).
     """
 
     def __init__(self, layout: Layout, num: int, *, goal_radius: float = 3.0, success_radius: float | None = None,
@@ -204,11 +205,13 @@ class AntGoalSims:
 
     def _random_start(self, i: int) -> np.ndarray:
         low, high = np.asarray(self.layout.low), np.asarray(self.layout.high)
-        while True:
+        for _ in range(100):
             xy = self.rngs[i].uniform(low, high, size=(CANDIDATES, 2))
             ok = self._clearance(xy) > START_CLEARANCE
             if ok.any():
                 return xy[np.argmax(ok)]
+        raise UserError(f"random starts: hardly any point of layout '{self.layout.name}' keeps "
+                        f"{START_CLEARANCE} m from its walls; widen its bounds or drop --random-starts")
 
     # --- reset and step ------------------------------------------------------------------------
     def reset(self, idx=None, goals=None) -> None:

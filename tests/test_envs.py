@@ -377,13 +377,13 @@ def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_term
     assert list(terminated) == [False, flip_terminates]
 
 
-def _corridor_layout() -> envs.Layout:
+def _corridor_layout(**fields) -> envs.Layout:
     """A 2 m wide corridor between two box walls along x (the walls' faces at y = +-1)."""
     d = json.loads((envs.layout.LAYOUT_DIR / "ant_open.json").read_text())
     d["boxes"] = [{"center": [0, 2], "half_size": [10, 1], "height": 1},
                   {"center": [0, -2], "half_size": [10, 1], "height": 1}]
     d["bounds"] = {"low": [-10, -3], "high": [10, 3]}
-    return envs.layout.layout_from_dict(d)
+    return envs.layout.layout_from_dict({**d, **fields})
 
 
 def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
@@ -405,6 +405,10 @@ def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
         s.seed(range(5))
         s.reset()
     np.testing.assert_array_equal(plain.goals, sight.goals)
+    # Bounds inside a wall: no start to draw, one clear message instead of a hang.
+    walled_in = _corridor_layout(bounds={"low": [-1, 1.2], "high": [1, 2.8]}, start=[0, 2])
+    with pytest.raises(envs.UserError, match="random starts: hardly any point"):
+        envs.AntGoalSims(walled_in, 1, random_starts=True).reset()
 
 
 # --- bad input ----------------------------------------------------------------------------------
