@@ -35,6 +35,9 @@ class Args:
     ckpt: str = "results/policy.safetensors"
     routes: int = 24
     tolerance: float = 0.5
+    independent: bool = False
+    """every route its own reset noise (default: the same for all, so routes sharing a stretch
+    fail there together and one event can fill the list)"""
 
 
 def main() -> None:
@@ -44,7 +47,8 @@ def main() -> None:
     layout = layout_from_dict(plan["layout"])
     agent, _ = load_policy(args.ckpt)
     chosen = sample_routes(routes_from_plan(plan), args.routes)
-    res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, progress=False)
+    res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, shared_noise=not args.independent,
+                          progress=False)
     ends = Counter()
     for r, end in zip(chosen, res["final_xy"][:, 0]):
         err = float(np.linalg.norm(end - r.waypoints[-1]))
