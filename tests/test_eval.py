@@ -168,18 +168,25 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     assert goal[0] == 1
 
 
+class StillController:
+    """Stand-in controller for `evaluate_units`: every ant gets zero actions."""
+
+    def begin(self, sims, units):
+        pass
+
+    def act(self, sims, a):
+        return np.zeros((len(a), 8))
+
+
 def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
     import mujoco
 
-    class FlipAtStart:
+    class FlipAtStart(StillController):
         def begin(self, sims, units):
             for i in range(len(units)):
                 if units[i] == 1:                                   # unit 1 starts on its back
                     sims.datas[i].qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]
                     mujoco.mj_forward(sims.model, sims.datas[i])
-
-        def act(self, sims, a):
-            return np.zeros((len(a), 8))
 
     layout = load_layout("ant_trap")
     assert torso_up(np.array([1.0, 0, 0, 0])) == pytest.approx(1.0)
@@ -191,14 +198,7 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
 
 @pytest.mark.parametrize("shared_noise", [True, False])
 def test_shared_noise_starts_every_unit_alike_and_independent_noise_does_not(shared_noise):
-    class Still:
-        def begin(self, sims, units):
-            pass
-
-        def act(self, sims, a):
-            return np.zeros((len(a), 8))
-
-    res = ec.evaluate_units(Still(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
+    res = ec.evaluate_units(StillController(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
                             shared_noise=shared_noise, progress=False)
     xy = res["final_xy"]                                           # (unit, eval, 2); only the noise moves it
     assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ either way
