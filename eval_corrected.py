@@ -190,7 +190,7 @@ def episode_seed(seed: int, unit: int, k: int, shared_noise: bool) -> int:
 
 
 def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
-                   seed: int = 0, shared_noise: bool = True, batch: int = 256, nthread: int = 2,
+                   seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
                    progress: bool = True) -> dict:
     """Run each of U ways to reach a cell (targets (U, 2): the cell's point, m) in `num_evals` envs.
 
@@ -254,7 +254,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
-                    seed: int = 0, shared_noise: bool = True, batch: int = 256, nthread: int = 2,
+                    seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
                     progress: bool = True) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""

@@ -12,6 +12,7 @@ reward normaliser; for --resume), metrics.mcap (episodes, losses, goal-reaching 
 from __future__ import annotations
 
 import json
+import math
 import random
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -43,6 +44,10 @@ class Args:
     init_from: str | None = None
     """start a new run from this policy's weights and normaliser (a fine-tune: fresh optimiser,
     step count and learning-rate schedule)"""
+    init_action_std: float | None = None
+    """set the policy's action std (all 8 joints) to this at the start of a new run; without it a
+    fresh run starts at 1.0 (CleanRL) and a fine-tune at its source's std (the shipped policy's is
+    about 0.1, too small to explore other gaits)"""
 
     # Algorithm (CleanRL's names and defaults, except where a comment says why)
     total_timesteps: int = 30_000_000
@@ -168,6 +173,8 @@ def main() -> None:
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.goal_hold_steps < 0:
         raise UserError(f"--goal-hold-steps must be 0 or more, got {args.goal_hold_steps}")
+    if args.init_action_std is not None and not args.init_action_std > 0:
+        raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
     if args.num_envs * args.num_steps < args.num_minibatches:
         raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
     batch_size = args.num_envs * args.num_steps
@@ -205,6 +212,9 @@ def main() -> None:
         if source.hidden != agent.hidden:
             raise UserError(f"--init-from {args.init_from} has hidden sizes {source.hidden}, not --hidden {agent.hidden}")
         agent.load_state_dict(source.state_dict())
+    if args.init_action_std is not None and not args.resume:
+        with torch.no_grad():
+            agent.actor_logstd.fill_(math.log(args.init_action_std))
 
     if args.resume:
         agent, _ = load_policy(policy_path)

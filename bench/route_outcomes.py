@@ -1,0 +1,80 @@
+"""How policies follow the same routes of a plan: arrival, final error, falls and flips.
+
+    python bench/route_outcomes.py --plan results/generalization_plans/plan_ant_zigzag.json \
+        --ckpts results/policy.safetensors results/study_ft_hold100.safetensors --independent
+
+`--routes` routes drawn at random (seed 0, `eval_corrected.sample_routes`), `--evals` evaluations
+each with the evaluator's rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, then the
+final cell held to the end of the episode), once per `--route-actions` mode. Per policy and mode,
+the fraction of episodes that came within 0.3 m of the final cell (`arrived`), ended within 0.5 m
+of it, ended by a fall, or ended alive on the ant's back (`flipped`); the mean final error (m); and
+the worst single evaluation's fraction of routes that fell or flipped. Without `--independent`
+every route's evaluation k starts from the same reset noise (the library's shared protocol), so
+routes that share a stretch fail together; with it each (route, evaluation) has its own noise and
+the fractions are independent trials. Writes `--out` (JSON).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import run_cli  # noqa: E402
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
+from policy import atomic_write, load_policy  # noqa: E402
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_maze.json"
+    ckpts: tuple[str, ...] = ("results/policy.safetensors",)
+    routes: int = 40
+    evals: int = 4
+    independent: bool = False
+    """every (route, evaluation) its own reset noise: routes that share a stretch then fail
+    independently (with shared noise one event fails a whole branch)"""
+    route_actions: tuple[str, ...] = ("mean",)
+    """controller modes to compare (eval_corrected.py --route-actions): mean, sample"""
+    out: str = "bench/results/route_outcomes.json"
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"])
+    chosen = sample_routes(routes_from_plan(plan), args.routes)
+    targets = np.array([r.waypoints[-1] for r in chosen])
+    out = {"plan": args.plan, "routes": len(chosen), "evals": args.evals, "independent": args.independent,
+           "policies": {}}
+    print("| policy | arrived | final error < 0.5 m | mean final error | fell | flipped | worst evaluation |")
+    for ck in args.ckpts:
+        agent, _ = load_policy(ck)
+        for mode in args.route_actions:
+            res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3, route_actions=mode,
+                                  shared_noise=not args.independent, progress=False)
+            err = np.linalg.norm(res["final_xy"] - targets[:, None], axis=2)
+            key = ck if len(args.route_actions) == 1 else f"{ck} ({mode})"
+            r = out["policies"][key] = {
+                "route_actions": mode, "arrived": float((res["arrival"] >= 0).mean()),
+                "final_error_below_0.5m": float((err < 0.5).mean()), "mean_final_error_m": float(err.mean()),
+                "fell": float(res["fell"].mean()), "flipped": float(res["flipped"].mean()),
+                "worst_eval_fell_or_flipped": float((res["fell"] | res["flipped"]).mean(axis=0).max())}
+            print(f"| {key} | {100 * r['arrived']:.1f}% | {100 * r['final_error_below_0.5m']:.1f}% | "
+                  f"{r['mean_final_error_m']:.2f} m | {100 * r['fell']:.1f}% | {100 * r['flipped']:.1f}% | "
+                  f"{100 * r['worst_eval_fell_or_flipped']:.0f}% |", flush=True)
+    atomic_write(ROOT / args.out, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+    print(f"-> {args.out}")
+
+
+if __name__ == "__main__":
+    run_cli(main)
