@@ -387,6 +387,18 @@ def test_unknown_env_lists_layouts(tmp_path):
     assert not any(tmp_path.iterdir())   # refused before anything was written
 
 
+def test_init_action_std_sets_a_fine_tunes_starting_std(smoke_run, tmp_path, monkeypatch):
+    source, _ = load_policy(smoke_run / "policy.safetensors")
+    train(monkeypatch, tmp_path, "--run-name", "wider", "--total-timesteps", "128",
+          "--init-from", str(smoke_run / "policy.safetensors"), "--init-action-std", "0.4")
+    tuned, _ = load_policy(tmp_path / "wider" / "policy.safetensors")
+    # one update moves the log-std by a few learning rates at most
+    np.testing.assert_allclose(tuned.actor_logstd.detach().exp().numpy(), 0.4, rtol=0.02)
+    assert not np.allclose(source.actor_logstd.detach().exp().numpy(), 0.4, rtol=0.2)
+    with pytest.raises(UserError, match="--init-action-std must be above 0, got -1.0"):
+        train(monkeypatch, tmp_path, "--run-name", "bad", "--init-action-std", "-1")
+
+
 @pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
 def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
     with pytest.raises(UserError, match=f"{flag} must be at least 1, got 0"):
