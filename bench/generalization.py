@@ -49,8 +49,10 @@ def pct(a: int, b: int) -> str:
     return f"{100 * a / max(b, 1):.0f}%"
 
 
-def sh(*cmd: str) -> None:
-    r = subprocess.run([sys.executable, *cmd], cwd=ROOT)
+def sh(*cmd: str | Path) -> None:
+    """Run a script of the repository; paths go relative to it, so no machine path lands in a plan."""
+    args = [str(c.relative_to(ROOT)) if isinstance(c, Path) and c.is_relative_to(ROOT) else str(c) for c in cmd]
+    r = subprocess.run([sys.executable, *args], cwd=ROOT)
     if r.returncode:
         sys.exit(r.returncode)
 
@@ -65,20 +67,20 @@ def main() -> None:
         d = generate_layout(seed, r, c, args.cell)
         p = work / f"{d['name']}.json"
         p.write_text(json.dumps(d, indent=1))
-        mazes.append((d["name"], str(p)))
+        mazes.append((d["name"], p))
     rows = {}
     for name, env in mazes:
-        layout = load_layout(env)
+        layout = load_layout(str(env))
         plan = work / f"plan_{name}.json"
         t0 = time.time()
-        sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", str(plan),
-           "--journal", str(work / f"plan_{name}.journal.jsonl"))
+        sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", plan,
+           "--journal", work / f"plan_{name}.journal.jsonl")
         plan_time = time.time() - t0
         (ROOT / args.figures).mkdir(parents=True, exist_ok=True)
         (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
         metrics = work / f"metrics_{name}.json"
-        sh("eval_corrected.py", "--plan", str(plan), "--num-evals", str(args.num_evals), "--out", str(metrics),
-           "--figures", str(work), *(["--shared-noise"] if args.shared_noise else []))
+        sh("eval_corrected.py", "--plan", plan, "--num-evals", str(args.num_evals), "--out", metrics,
+           "--figures", work, *(["--shared-noise"] if args.shared_noise else []))
         row = json.loads(metrics.read_text())[layout.name]["GCRL + Dijkstra"]
         p = json.loads(plan.read_text())
         reach, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
