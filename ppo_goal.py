@@ -46,8 +46,8 @@ class Args:
     step count and learning-rate schedule)"""
     init_action_std: float | None = None
     """set the policy's action std (all 8 joints) to this at the start of a new run; without it a
-    fresh run starts at 1.0 (CleanRL) and a fine-tune at its source's std (the shipped policy's is
-    about 0.1, too small to explore other gaits)"""
+    fresh run starts at 1.0 (CleanRL) and a fine-tune at its source's std (ft_progress5's had
+    shrunk to about 0.1, too small to explore other gaits; 0.4 made the shipped policy faster)"""
 
     # Algorithm (CleanRL's names and defaults, except where a comment says why)
     total_timesteps: int = 30_000_000
