@@ -201,7 +201,8 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     expected metrics, less spread between runs). Returns objective (U, N), final_xy (U, N, 2), fell (U, N),
     flipped (U, N): alive at the end but on its back (a torso height inside the healthy range does
     not end the episode, so a flipped ant lies there to the end), arrival (U, N): the first step
-    with the torso within the success radius of the target (-1: never); env_steps, the steps
+    with the torso within the success radius of the target (-1: never); flip_step (U, N): the first
+    step with the torso upside down (-1: never; it may right itself again); env_steps, the steps
     simulated.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
@@ -212,6 +213,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     fell = np.zeros((U, N), dtype=bool)
     arrival = np.full((U, N), -1)
     flipped = np.zeros((U, N), dtype=bool)
+    flip_step = np.full((U, N), -1)
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
@@ -228,6 +230,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
             ret = np.zeros(len(chunk))
             alive = np.ones(len(chunk), dtype=bool)
             arrived = np.full(len(chunk), -1)
+            upturned = np.full(len(chunk), -1)
             for t in range(1, T + 1):
                 a = np.flatnonzero(alive)
                 if not len(a):
@@ -239,17 +242,20 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 near = np.linalg.norm(info["xy"] - targets[units[a]], axis=1) < success_radius
                 first = a[near & (arrived[a] < 0)]
                 arrived[first] = t
+                down = a[torso_up(sims.qpos(a)[:, 3:7]) < 0.0]
+                upturned[down[upturned[down] < 0]] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
             up = torso_up(sims.qpos(idx)[:, 3:7])
             for e, (u, k) in enumerate(chunk):
                 objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
                 flipped[u, k] = alive[e] and up[e] < 0.0
+                flip_step[u, k] = upturned[e]
             bar.update(len(chunk))
     finally:
         bar.close()
         sims.close()
     return {"objective": objective, "final_xy": final_xy, "fell": fell, "flipped": flipped, "arrival": arrival,
-            "env_steps": env_steps}
+            "flip_step": flip_step, "env_steps": env_steps}
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,

@@ -259,7 +259,8 @@ def main() -> None:
     ep_return = np.zeros(args.num_envs)
     ep_len = np.zeros(args.num_envs, dtype=int)
     ep_goals = np.zeros(args.num_envs, dtype=int)
-    recent = {"return": [], "length": [], "goals": []}
+    ep_walls = np.zeros(args.num_envs, dtype=int)    # steps touching a wall (counted when --reward.wall-contact charges them)
+    recent = {"return": [], "length": [], "goals": [], "walls": []}
     last_eval = {}
     done_iteration, done_step = start_iteration - 1, global_step
 
@@ -288,13 +289,14 @@ def main() -> None:
                 ep_return[live] += reward[live]
                 ep_len[live] += 1
                 ep_goals[live] += info["goal_reached"][live]
+                ep_walls[live] += info["reward_wall_contact"][live] != 0
                 for i in np.flatnonzero(term | trunc):
                     recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
-                    recent["goals"].append(ep_goals[i])
+                    recent["goals"].append(ep_goals[i]); recent["walls"].append(ep_walls[i] / max(ep_len[i], 1))
                     log.log("train/episode", {"global_step": global_step, "episodic_return": float(ep_return[i]),
                                               "episodic_length": int(ep_len[i]), "goals_reached": int(ep_goals[i]),
-                                              "fell": bool(term[i])})
-                    ep_return[i], ep_len[i], ep_goals[i] = 0.0, 0, 0
+                                              "fell": bool(term[i]), "wall_contact_steps": int(ep_walls[i])})
+                    ep_return[i], ep_len[i], ep_goals[i], ep_walls[i] = 0.0, 0, 0, 0
                 next_autoreset = term | trunc
             t_collect = time.time() - t0
 
@@ -384,6 +386,7 @@ def main() -> None:
             if recent["return"]:
                 bar.set_postfix(sps=f"{sps:,.0f}", ret=f"{np.mean(recent['return']):.0f}",
                                 goals=f"{np.mean(recent['goals']):.1f}",
+                                **({"walls": f"{np.mean(recent['walls']):.1%}"} if args.reward.wall_contact else {}),
                                 succ=f"{last_eval.get(f'{args.goal_radius:g}', {}).get('success_rate', 0):.0%}")
                 recent = {k: v[-50:] for k, v in recent.items()}
     except KeyboardInterrupt:

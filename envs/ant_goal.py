@@ -33,7 +33,7 @@ SIGHT_CLEARANCE = 0.5                   # goals in sight: the torso's straight p
 CANDIDATES = 64                         # draws per random start or goal in sight, tested at once
 CLEARANCE_STEP = 0.1                    # raster spacing (m) of the wall clearance those draws look up
 REWARD_TERMS = ("reward_goal", "reward_ctrl", "reward_orientation", "reward_angvel", "reward_alive",
-                "reward_progress", "reward_success")
+                "reward_progress", "reward_success", "reward_wall_contact")
 
 
 def _observation_space() -> spaces.Box:
@@ -94,6 +94,8 @@ class AntGoalSims:
         self._wall_geoms = frozenset(g for g in range(self.model.ngeom)
                                      if (mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
                                      .startswith(("wall_", "box_")))
+        self._is_wall_geom = np.zeros(self.model.ngeom, dtype=bool)
+        self._is_wall_geom[list(self._wall_geoms)] = True
         self.nthread = max(1, int(nthread))
         self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
         # Views into each MjData, made once: every attribute access on an MjData builds a new
@@ -157,7 +159,7 @@ class AntGoalSims:
 
     def _touches_wall(self, d) -> bool:
         """Any contact of the ant with a wall or box geom (the floor excluded)."""
-        return any(c.geom1 in self._wall_geoms or c.geom2 in self._wall_geoms for c in d.contact[:d.ncon])
+        return bool(d.ncon) and bool(self._is_wall_geom[d.contact.geom].any())
 
     def set_goal(self, goals, idx=None) -> None:
         idx = self._idx(idx)
@@ -232,13 +234,15 @@ class AntGoalSims:
     def _physics(self, idx: np.ndarray, action: np.ndarray):
         """Step sims `idx` by one control step with `action` (n, 8).
 
-        Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after. The workers copy the state
+        Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after, and whether each ant touches a
+        wall after it (n,) bool, only when the reward charges wall contacts (else None). The workers copy the state
         in and out themselves: that per-env Python then overlaps with the other threads' mj_step
         (which releases the GIL) instead of running serially on the main thread afterwards.
         """
         m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
         n = len(idx)
         xy_before, qpos, qvel = np.empty((n, 2)), np.empty((n, m.nq)), np.empty((n, m.nv))
+        touch = np.zeros(n, dtype=bool) if self.reward_config.wall_contact and self._wall_geoms else None
         sims = idx.tolist()
 
         def run(rows: range) -> None:
@@ -248,6 +252,8 @@ class AntGoalSims:
                 ctrl_v[i][:] = action[r]
                 mujoco.mj_step(m, datas[i], nstep=FRAME_SKIP)
                 qpos[r], qvel[r] = qpos_v[i], qvel_v[i]
+                if touch is not None:
+                    touch[r] = self._touches_wall(datas[i])
 
         if self._pool is None or n < 2:
             run(range(n))
@@ -256,13 +262,13 @@ class AntGoalSims:
             # other processes, measured no faster: bench/bench_env.py, BENCHMARKS.md).
             bounds = np.linspace(0, n, min(self.nthread, n) + 1).astype(int).tolist()
             list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
-        return xy_before, qpos, qvel
+        return xy_before, qpos, qvel, touch
 
     def step(self, action: np.ndarray, idx=None):
         """Step sims `idx` with `action` (n, 8). Returns obs (n, 29), reward, terminated, truncated, info."""
         idx = self._idx(idx)
         action = check_action(action, (len(idx), ACT_DIM))
-        xy_before, qpos, qvel = self._physics(idx, action)
+        xy_before, qpos, qvel, touch = self._physics(idx, action)
         dist_before = np.linalg.norm(self.goals[idx] - xy_before, axis=1)
         xy = qpos[:, :2]
         finite = np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1)
@@ -273,8 +279,8 @@ class AntGoalSims:
         dist = np.linalg.norm(self.goals[idx] - xy, axis=1)
         success = dist < self.success_radius
         terms = goal_reward_terms(self.reward_config, dist, dist_before, action, qpos[:, 3:7], qvel[:, 3:6],
-                                  healthy, success, self.dt)
-        reward = np.sum(list(terms.values()), axis=0)
+                                  healthy, success, self.dt, touch)
+        reward = sum(terms.values())   # term by term: the same rounding for one env as for N (np.sum pairs 8 rows)
         self.elapsed[idx] += 1
         terminated = ~healthy
         truncated = (self.elapsed[idx] >= self.max_episode_steps) & ~terminated

@@ -8,7 +8,10 @@ The coefficients are not published; ours are in `RewardConfig` below (the one pl
 Two shaping terms are added on top of Eq. 1 (README, "Reward"): `progress`, the velocity toward the
 goal (m/s), and `success`, a bonus on the step the goal is reached. Without them goal reaching did
 not improve over a random policy in 12.5M steps (shared REFERENCE, section 2); set both
-coefficients to 0 to train on Eq. 1 alone.
+coefficients to 0 to train on Eq. 1 alone. A third, `wall_contact` (off by default), charges every
+step that ends with any part of the ant touching a wall: on the same routes the shipped policy
+turned over in 22% of the episodes among a maze's walls and in 0.8% with the walls taken away
+(BENCHMARKS.md, "Walls turn the ant over").
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ class RewardConfig:
     alive: float = 1.0         # c_alive * r_alive per healthy step
     progress: float = 2.0      # shaping: per m/s of velocity toward the goal
     success: float = 5.0       # shaping: bonus on a step that ends within the success radius
+    wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -47,8 +51,9 @@ def torso_up(quat: np.ndarray) -> np.ndarray:
 
 def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarray, action: np.ndarray,
                       quat: np.ndarray, angvel: np.ndarray, healthy: np.ndarray, success: np.ndarray,
-                      dt: float) -> dict[str, np.ndarray]:
-    """Each term of the training reward, shape (n,). Their sum is the reward."""
+                      dt: float, wall_contact: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Each term of the training reward, shape (n,). Their sum is the reward. `wall_contact` (n,)
+    bool: the ant touches a wall (None: not computed, the term is 0)."""
     roll, pitch = roll_pitch(quat)
     return {
         "reward_goal": cfg.goal * np.where(dist >= 1.0, dist ** 2, dist),
@@ -58,6 +63,8 @@ def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarr
         "reward_alive": cfg.alive * healthy.astype(float),
         "reward_progress": cfg.progress * (dist_before - dist) / dt,
         "reward_success": cfg.success * success.astype(float),
+        "reward_wall_contact": cfg.wall_contact * (np.zeros(len(dist)) if wall_contact is None
+                                                   else wall_contact.astype(float)),
     }
 
 

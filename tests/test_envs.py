@@ -411,6 +411,26 @@ def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
         envs.AntGoalSims(walled_in, 1, random_starts=True).reset()
 
 
+def test_wall_contact_is_charged_only_while_the_ant_touches_a_wall():
+    from envs.reward import RewardConfig
+    layout = _corridor_layout(start=[0, 1.5], bounds={"low": [-10, -5], "high": [10, 5]},
+                              boxes=[{"center": [0, 4], "half_size": [10, 1], "height": 1},
+                                     {"center": [0, -4], "half_size": [10, 1], "height": 1}])   # faces at y = +-3
+    for charge in (-2.0, 0.0):
+        sims = envs.AntGoalSims(layout, 2, reward_config=RewardConfig(wall_contact=charge))
+        sims.seed([0, 1])
+        sims.reset()
+        sims.datas[1].xfrc_applied[sims.model.body("torso").id, 1] = PUSH_N   # toward the wall 1.5 m away
+        terms, touching = [], []
+        for _ in range(40):
+            _, _, _, _, info = sims.step(np.zeros((2, 8)))
+            terms.append(info["reward_wall_contact"])
+            touching.append([sims._touches_wall(d) for d in sims.datas])
+        terms, touching = np.array(terms), np.array(touching)
+        assert not touching[:, 0].any() and touching[:, 1].sum() >= 10   # the pushed ant leans on the wall
+        np.testing.assert_array_equal(terms, charge * touching)           # off by default: always 0
+
+
 # --- bad input ----------------------------------------------------------------------------------
 def test_unknown_env_name_lists_the_known_ones(capsys):
     with pytest.raises(LayoutError) as err:

@@ -422,7 +422,7 @@ class ConstantSpeedSims(__import__("envs").AntGoalSims):
             d = self.goals[i] - self._qpos[i][:2]
             self._qpos[i][:2] += d / np.linalg.norm(d) * self.SPEED * self.dt
             self._qvel[i][:] = 0.0
-        return xy_before, self.qpos(idx), self.qvel(idx)
+        return xy_before, self.qpos(idx), self.qvel(idx), None
 
 
 def test_goal_reaching_speed_is_exact_on_a_constant_speed_stand_in():
@@ -451,7 +451,7 @@ class StraightLineSims(ConstantSpeedSims):
             self.heading = d / np.linalg.norm(d, axis=1, keepdims=True)
         for i in idx.tolist():
             self._qpos[i][:2] += self.heading[i] * self.SPEED * self.dt
-        return xy_before, self.qpos(idx), self.qvel(idx)
+        return xy_before, self.qpos(idx), self.qvel(idx), None
 
 
 def test_goal_reaching_hold_measures_how_the_ant_stays_on_its_goal():
