@@ -14,13 +14,19 @@ from envs.layout import Layout
 ANT_XML = Path(gymnasium.__file__).parent / "envs" / "mujoco" / "assets" / "ant.xml"
 FRAME_SKIP = 5            # control step 0.05 s = 5 physics steps of 0.01 s (Gymnasium and Brax v1)
 WALL_RGBA = (0.45, 0.45, 0.55, 1.0)
+WALL_BIT = 2              # contype/conaffinity bit of the walls (the floor's is 1)
+# The ant's geoms that meet walls, as in QDax's AntTrap / AntMaze, whose collide_include pairs
+# the walls with "$ Torso" and the four shins "$ Body 4/7/10/13" only (Brax v1's ant has no hip
+# stubs, and its thighs "Aux 1-4" pass through walls). Every ant geom still meets the floor.
+WALL_COLLIDERS = ("torso_geom", "left_ankle_geom", "right_ankle_geom", "third_ankle_geom", "fourth_ankle_geom")
 
 
 def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
     """Compile the ant and the layout's walls into one model.
 
-    Walls get contype = conaffinity = 1 so that they collide with the ant's geoms (which have
-    conaffinity 0 and so only touch geoms whose conaffinity is set). The integrator is Euler by
+    Walls get contype = conaffinity = WALL_BIT, and the ant's `WALL_COLLIDERS` that bit in their
+    contype too, so that walls meet the torso and the shins (the ant's geoms have conaffinity 0 and
+    only touch geoms whose conaffinity matches their contype; all keep bit 1 for the floor). The integrator is Euler by
     default: about 5x faster than ant.xml's RK4 here, and stable at dt = 0.01 (README, "Physics").
     """
     spec = mujoco.MjSpec.from_file(str(ANT_XML))
@@ -38,12 +44,15 @@ def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
         spec.worldbody.add_geom(
             name=f"wall_{k}", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[w.radius, 0, 0],
             fromto=[w.start[0], w.start[1], w.radius, w.end[0], w.end[1], w.radius],
-            contype=1, conaffinity=1, rgba=WALL_RGBA)
+            contype=WALL_BIT, conaffinity=WALL_BIT, rgba=WALL_RGBA)
     for k, b in enumerate(layout.boxes):
         spec.worldbody.add_geom(
             name=f"box_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
             size=[b.half_size[0], b.half_size[1], 0.5 * b.height],
-            pos=[b.center[0], b.center[1], 0.5 * b.height], contype=1, conaffinity=1, rgba=WALL_RGBA)
+            pos=[b.center[0], b.center[1], 0.5 * b.height], contype=WALL_BIT, conaffinity=WALL_BIT, rgba=WALL_RGBA)
+    for name in WALL_COLLIDERS:
+        geom = spec.geom(name)
+        geom.contype = int(geom.contype) | WALL_BIT
     torso = spec.body("torso")
     torso.pos = [layout.start[0], layout.start[1], torso.pos[2]]
     return spec.compile()

@@ -411,6 +411,25 @@ def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
         envs.AntGoalSims(walled_in, 1, random_starts=True).reset()
 
 
+def test_walls_meet_the_torso_and_shins_only_as_in_qdax():
+    import mujoco
+    from envs.model import WALL_COLLIDERS
+    sims = envs.AntGoalSims(_corridor_layout(start=[0, 0]), 1)
+    sims.reset()
+    m, d = sims.model, sims.datas[0]
+    names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)]
+    met = set()
+    for y in np.linspace(0.0, 1.0, 21):       # from the corridor's middle until the torso sinks into the wall
+        d.qpos[:2] = [0.0, y]
+        mujoco.mj_forward(m, d)
+        for c in d.contact[:d.ncon]:
+            pair = {names[c.geom1], names[c.geom2]}
+            if pair & {"box_0", "box_1"}:
+                met |= pair - {"box_0", "box_1"}
+    assert "torso_geom" in met and met & {"left_ankle_geom", "right_ankle_geom"}
+    assert met <= set(WALL_COLLIDERS), f"thighs or hip stubs met a wall: {met - set(WALL_COLLIDERS)}"
+
+
 def test_wall_contact_is_charged_only_while_the_ant_touches_a_wall():
     from envs.reward import RewardConfig
     layout = _corridor_layout(start=[0, 1.5], bounds={"low": [-10, -5], "high": [10, 5]},
