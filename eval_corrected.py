@@ -33,6 +33,7 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
+from envs.routes import follow_route
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
@@ -100,49 +101,6 @@ class Args:
     nthread: int = 2
     seed: int = 0
 
-
-
-def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
-                 lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
-    """Route following with a look-ahead that never cuts a corner of the path.
-
-    wps (E, K, 2) padded waypoints, wp_i (E,) index of the next waypoint to reach, last (E,) the
-    final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
-    `pass_radius`; the last one stays the goal) and the index of the goal to hand the policy: the
-    farthest waypoint within `lookahead` metres such that every waypoint before it lies within
-    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant
-    steers at a point ahead and keeps its speed; at a turn the goal stays at the corner, so the ant
-    does not clip the wall the path bends around (the planner knows no walls, only that the path's
-    edges were walkable).
-    """
-    rows = np.arange(len(wp_i))
-    wp_i = wp_i.copy()
-    for _ in range(wps.shape[1]):
-        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < pass_radius)
-        if not adv.any():
-            break
-        wp_i[adv] += 1
-    goal = wp_i.copy()
-    growing = np.ones(len(wp_i), dtype=bool)
-    for _ in range(wps.shape[1]):
-        cand = np.minimum(goal + 1, last)
-        end = wps[rows, cand]
-        ok = growing & (cand > goal) & (np.linalg.norm(end - xy, axis=1) <= lookahead)
-        if not ok.any():
-            break
-        seg = end - xy
-        seg_len2 = np.maximum((seg ** 2).sum(1), 1e-12)
-        for k in range(wps.shape[1]):   # every waypoint from wp_i up to cand must hug the segment
-            inside = ok & (k >= wp_i) & (k < cand)
-            if not inside.any():
-                continue
-            p = wps[:, min(k, wps.shape[1] - 1)] - xy
-            t = np.clip((p * seg).sum(1) / seg_len2, 0.0, 1.0)
-            off = np.linalg.norm(p - t[:, None] * seg, axis=1)
-            ok &= ~inside | (off <= corner_tolerance)
-        goal = np.where(ok, cand, goal)
-        growing = ok
-    return wp_i, goal
 
 
 class RouteController:

@@ -25,6 +25,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
+from envs.routes import RouteGoals
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
 from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy
@@ -94,6 +95,12 @@ class Args:
     goals_in_sight: bool = False
     """draw only goals clear of walls with a straight, clear path from the ant, as a planned
     route's next waypoint is (no effect without walls)"""
+    route_goals: bool = False
+    """train on routes (envs/routes.py): each goal is handed on along a shortest path of the layout's
+    cell graph, with the evaluator's look-ahead, to a random cell up to --route-cells steps away, and
+    a new route starts when one ends; replaces goal resampling. Needs a layout with walls to mean
+    anything (e.g. ant_walls with --random-starts)"""
+    route_cells: int = 12
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -168,7 +175,7 @@ def main() -> None:
     args = parse_args()
     layout = load_layout(args.env)
     for name in ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "checkpoint_every",
-                 "eval_every", "eval_goals", "episode_length", "nthread"):
+                 "route_cells", "eval_every", "eval_goals", "episode_length", "nthread"):
         if getattr(args, name) < 1:   # 0 would divide by zero or never step, after minutes of setup
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
     if args.goal_hold_steps < 0:
@@ -199,10 +206,13 @@ def main() -> None:
     torch.backends.cudnn.deterministic = args.torch_deterministic
 
     envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
-                            success_radius=args.success_radius, resample_goal_on_success=args.resample_goal_on_success,
+                            success_radius=args.success_radius,
+                            resample_goal_on_success=args.resample_goal_on_success and not args.route_goals,
                             goal_hold_steps=args.goal_hold_steps, max_episode_steps=args.episode_length,
                             reward_config=args.reward, flip_terminates=args.terminate_on_flip,
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
+    if args.route_goals:
+        envs = RouteGoals(envs, max_route_cells=args.route_cells, seed=args.seed)
     agent = Agent(hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
@@ -259,7 +269,7 @@ def main() -> None:
     ep_return = np.zeros(args.num_envs)
     ep_len = np.zeros(args.num_envs, dtype=int)
     ep_goals = np.zeros(args.num_envs, dtype=int)
-    ep_walls = np.zeros(args.num_envs, dtype=int)    # steps touching a wall (counted when --reward.wall-contact charges them)
+    ep_walls = np.zeros(args.num_envs, dtype=int)    # steps touching a wall (seen when --reward.wall-contact is set)
     recent = {"return": [], "length": [], "goals": [], "walls": []}
     last_eval = {}
     done_iteration, done_step = start_iteration - 1, global_step

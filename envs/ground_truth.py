@@ -38,35 +38,57 @@ def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
     return out
 
 
-def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
-                    step: float = 0.1) -> np.ndarray:
-    """Boolean (nx, ny): archive cells the ant could reach from the start cell.
+def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
+               step: float = 0.1) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The walkable graph of archive cells, from the geometry alone.
 
-    Paths may pass through `margin` rings of cells outside the archive bounds, as the planner's
-    may (the world does not end at the bounds; AntTrap's only exit lies at x < 0).
+    Grid = the archive's cells plus `margin` rings outside the bounds (the world does not end at
+    the bounds; AntTrap's only exit lies at x < 0). Returns the cell indices (nx + 2m, ny + 2m, 2)
+    of that grid (archive indices, so the rings are negative or >= resolution), their centres (m)
+    and the edges: grid position (a, b) -> list of 8-neighbouring grid positions whose centres keep
+    `body_radius` from every wall along the straight segment between them, for every free cell (a
+    cell whose centre keeps that clearance).
     """
     nx, ny = layout.resolution
     m = int(margin)
     idx = np.stack(np.meshgrid(np.arange(-m, nx + m), np.arange(-m, ny + m), indexing="ij"), -1)
     centers = layout.cell_center(idx)                                  # (nx + 2m, ny + 2m, 2)
     free = (wall_clearance(layout, centers.reshape(-1, 2)) > body_radius).reshape(centers.shape[:2])
+    edges: dict = {(int(a), int(b)): [] for a, b in zip(*np.nonzero(free))}
+    cells = np.argwhere(free)
+    for d in ((1, 0), (0, 1), (1, 1), (1, -1)):          # each undirected edge once, all cells at a time
+        nb = cells + d
+        inside = (nb >= 0).all(1) & (nb < free.shape).all(1)
+        u, v = cells[inside], nb[inside]
+        keep = free[v[:, 0], v[:, 1]]
+        u, v = u[keep], v[keep]
+        if not len(u):
+            continue
+        a, b = centers[u[:, 0], u[:, 1]], centers[v[:, 0], v[:, 1]]
+        n = max(2, int(np.ceil(np.linalg.norm(b[0] - a[0]) / step)) + 1)
+        seg = a[:, None] + np.linspace(0, 1, n)[None, :, None] * (b - a)[:, None]      # (E, n, 2)
+        clear = (wall_clearance(layout, seg.reshape(-1, 2)).reshape(len(u), n) > body_radius).all(1)
+        for (ua, ub), (va, vb) in zip(u[clear].tolist(), v[clear].tolist()):
+            edges[(ua, ub)].append((va, vb))
+            edges[(va, vb)].append((ua, ub))
+    return idx, centers, edges
+
+
+def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
+                    step: float = 0.1) -> np.ndarray:
+    """Boolean (nx, ny): archive cells the ant could reach from the start cell (`cell_graph`; paths
+    may pass through the rings outside the bounds, as the planner's may)."""
+    nx, ny = layout.resolution
+    m = int(margin)
+    idx, _, edges = cell_graph(layout, body_radius, margin, step)
     start = tuple(int(c) + m for c in layout.cell_of(layout.start))
-    seen = np.zeros(free.shape, dtype=bool)
-    if free[start]:
+    seen = np.zeros(idx.shape[:2], dtype=bool)
+    if start in edges:
         seen[start] = True
         todo = deque([start])
         while todo:
-            u = todo.popleft()
-            for di in (-1, 0, 1):
-                for dj in (-1, 0, 1):
-                    v = (u[0] + di, u[1] + dj)
-                    if ((di, dj) == (0, 0) or not (0 <= v[0] < free.shape[0] and 0 <= v[1] < free.shape[1])
-                            or seen[v] or not free[v]):
-                        continue
-                    a, b = centers[u], centers[v]
-                    n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
-                    seg = a + np.linspace(0, 1, n)[:, None] * (b - a)
-                    if (wall_clearance(layout, seg) > body_radius).all():
-                        seen[v] = True
-                        todo.append(v)
+            for v in edges[todo.popleft()]:
+                if not seen[v]:
+                    seen[v] = True
+                    todo.append(v)
     return seen[m:m + nx, m:m + ny]

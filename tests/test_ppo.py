@@ -471,3 +471,59 @@ def test_goal_reaching_hold_measures_how_the_ant_stays_on_its_goal():
     assert res["hold_inside_rate"] == 1.0 and res["hold_final_distance_m"] < step
     assert "hold_inside_rate" not in evaluate_goal_reaching(Still(), "ant_open", [d0], 2,
                                                              sims_class=ConstantSpeedSims)["2.5"]
+
+
+# --- training on routes (envs/routes.py) ------------------------------------------------------------
+def _maze_vec(num: int, **kw):
+    from envs import AntGoalVectorEnv
+    from envs.generate import generate_layout
+    from envs.layout import layout_from_dict
+    return AntGoalVectorEnv(num, layout_from_dict(generate_layout(0, 2, 2, 4.0)), nthread=1, **kw)
+
+
+def test_route_goals_follow_walkable_paths_and_chain_routes():
+    from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
+    from envs.routes import RouteGoals
+    vec = _maze_vec(6, random_starts=True)
+    routes = RouteGoals(vec, max_route_cells=5, seed=0)
+    obs, _ = routes.reset(seed=0)
+    cell = float(np.max(vec.layout.cell_size))
+    for e in range(6):
+        w = routes.wps[e, :routes.last[e] + 1]
+        assert 2 <= len(w) <= 6                                              # 1 to 5 graph steps
+        assert (np.linalg.norm(np.diff(w, axis=0), axis=1) <= np.sqrt(2) * cell + 1e-9).all()
+        assert (wall_clearance(vec.layout, w) > ANT_BODY_RADIUS).all()       # free cell centres
+        assert any(np.allclose(vec.sims.goals[e], p) for p in w)             # the goal is on the route
+    np.testing.assert_allclose(obs[:, :2], vec.sims.goals - vec.sims.xy())
+
+    # Stand-in physics: the torso glides at its goal at 2 m/s. Every route ends, and a new one starts.
+    def glide(idx, action):
+        before = vec.sims.xy(idx)
+        for i in idx.tolist():
+            d = vec.sims.goals[i] - vec.sims._qpos[i][:2]
+            vec.sims._qpos[i][:2] += d * min(1.0, 2.0 * vec.sims.dt / max(np.linalg.norm(d), 1e-9))
+        return before, vec.sims.qpos(idx), vec.sims.qvel(idx), None
+    vec.sims._physics = glide
+    reached = np.zeros(6, dtype=int)
+    for _ in range(300):
+        obs, _, term, trunc, info = routes.step(np.zeros((6, 8)))
+        reached += info["goal_reached"]
+        live = ~(term | trunc)
+        np.testing.assert_allclose(obs[live, :2], (vec.sims.goals - vec.sims.xy())[live])
+    assert (reached >= 2).all(), reached
+
+
+def test_route_goals_refuse_a_resampling_env_and_a_wall_free_layout():
+    from envs import AntGoalVectorEnv
+    from envs.routes import RouteGoals
+    with pytest.raises(ValueError, match="without resample_goal_on_success"):
+        RouteGoals(_maze_vec(2, resample_goal_on_success=True))
+    # open floor: every cell is joined, so routes exist; a layout whose cells all touch walls has none
+    assert RouteGoals(AntGoalVectorEnv(2, "ant_open", nthread=1)).cells
+
+
+def test_route_goals_run_trains(tmp_path, monkeypatch):
+    train(monkeypatch, tmp_path, "--run-name", "routes", "--env", "ant_walls", "--random-starts",
+          "--route-goals", "--route-cells", "6", "--total-timesteps", "256")
+    assert (tmp_path / "routes" / "policy.safetensors").exists()
+    assert json.loads((tmp_path / "routes" / "args.json").read_text())["route_goals"] is True

@@ -1,0 +1,149 @@
+"""Routes along the archive's cells: the evaluator's route follower, and routes to train on.
+
+`follow_route` hands the goal-conditioned policy its next goal along a planned path (the
+evaluator, `eval_corrected.RouteController`, and `render.py` use it). `RouteGoals` wraps a training
+vector env so that the policy learns on what the evaluation asks of it: every episode is a chain of
+routes, each a shortest path of the layout's cell graph (`envs.ground_truth.cell_graph`, from the
+geometry: the trainer may see the walls, the planner never does) to a random cell at most
+`max_route_cells` steps away, its goal handed on by `follow_route` as in the evaluation, so that the
+ant meets walls at corners and at speed.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from envs.errors import UserError
+from envs.ground_truth import cell_graph
+
+
+def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
+                 lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+    """Route following with a look-ahead that never cuts a corner of the path.
+
+    wps (E, K, 2) padded waypoints, wp_i (E,) index of the next waypoint to reach, last (E,) the
+    final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
+    `pass_radius`; the last one stays the goal) and the index of the goal to hand the policy: the
+    farthest waypoint within `lookahead` metres such that every waypoint before it lies within
+    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant
+    steers at a point ahead and keeps its speed; at a turn the goal stays at the corner, so the ant
+    does not clip the wall the path bends around (the planner knows no walls, only that the path's
+    edges were walkable).
+    """
+    rows = np.arange(len(wp_i))
+    wp_i = wp_i.copy()
+    for _ in range(wps.shape[1]):
+        adv = (wp_i < last) & (np.linalg.norm(wps[rows, wp_i] - xy, axis=1) < pass_radius)
+        if not adv.any():
+            break
+        wp_i[adv] += 1
+    goal = wp_i.copy()
+    growing = np.ones(len(wp_i), dtype=bool)
+    for _ in range(wps.shape[1]):
+        cand = np.minimum(goal + 1, last)
+        end = wps[rows, cand]
+        ok = growing & (cand > goal) & (np.linalg.norm(end - xy, axis=1) <= lookahead)
+        if not ok.any():
+            break
+        seg = end - xy
+        seg_len2 = np.maximum((seg ** 2).sum(1), 1e-12)
+        for k in range(wps.shape[1]):   # every waypoint from wp_i up to cand must hug the segment
+            inside = ok & (k >= wp_i) & (k < cand)
+            if not inside.any():
+                continue
+            p = wps[:, min(k, wps.shape[1] - 1)] - xy
+            t = np.clip((p * seg).sum(1) / seg_len2, 0.0, 1.0)
+            off = np.linalg.norm(p - t[:, None] * seg, axis=1)
+            ok &= ~inside | (off <= corner_tolerance)
+        goal = np.where(ok, cand, goal)
+        growing = ok
+    return wp_i, goal
+
+
+class RouteGoals:
+    """A training vector env (`AntGoalVectorEnv`, built without goal resampling) whose goals follow
+    routes; the same reset/step interface and spaces.
+
+    On reset, and whenever an env's route ends (its final cell reached within the success radius,
+    `info["goal_reached"]`) or the env resets, it starts a new route from the free cell nearest to
+    the torso to a cell drawn uniformly among those 1 to `max_route_cells` graph steps away. After
+    every step the goals are moved on by `follow_route` and the observations recomputed, so that
+    reward (computed inside the step, toward the goal of that step) and observation stay consistent.
+    """
+
+    def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
+                 seed: int = 0):
+        if vec.sims.resample_goal_on_success:
+            raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
+        self.vec, self.sims = vec, vec.sims
+        self.num_envs = vec.num_envs
+        self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
+        self.observation_space, self.action_space = vec.observation_space, vec.action_space
+        self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
+        _, self.centers, self.edges = cell_graph(vec.layout)
+        self.cells = [u for u, vs in self.edges.items() if vs]          # free cells with a way out
+        if not self.cells:
+            raise UserError(f"--route-goals: layout '{vec.layout.name}' has no two joined free cells to route between")
+        self.cell_xy = np.array([self.centers[u] for u in self.cells])
+        self.rng = np.random.default_rng(seed)
+        K = self.max_route_cells + 1
+        self.wps = np.zeros((self.num_envs, K, 2))
+        self.last = np.zeros(self.num_envs, dtype=int)
+        self.wp_i = np.zeros(self.num_envs, dtype=int)
+
+    def route_from(self, xy: np.ndarray) -> np.ndarray:
+        """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
+        start = self.cells[int(np.argmin(np.linalg.norm(self.cell_xy - xy, axis=1)))]
+        parent, depth, todo = {start: None}, {start: 0}, deque([start])
+        while todo:
+            u = todo.popleft()
+            if depth[u] == self.max_route_cells:
+                continue
+            for v in self.edges[u]:
+                if v not in parent:
+                    parent[v], depth[v] = u, depth[u] + 1
+                    todo.append(v)
+        ends = [v for v in parent if v != start]
+        v = ends[self.rng.integers(len(ends))]
+        path = []
+        while v is not None:
+            path.append(self.centers[v])
+            v = parent[v]
+        return np.array(path[::-1])
+
+    def _start_routes(self, envs: np.ndarray) -> None:
+        xy = self.sims.xy(envs) if len(envs) else np.zeros((0, 2))
+        for e, p in zip(envs.tolist(), xy):
+            w = self.route_from(p)
+            self.wps[e, :len(w)], self.wps[e, len(w):] = w, w[-1]
+            self.last[e], self.wp_i[e] = len(w) - 1, 0
+
+    def _hand_on_goals(self) -> None:
+        envs = np.arange(self.num_envs)
+        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, self.sims.xy(), self.pass_radius,
+                                         self.lookahead)
+        self.sims.set_goal(self.wps[envs, goal_i], envs)
+
+    def reset(self, *, seed=None, options=None):
+        _, info = self.vec.reset(seed=seed, options=options)
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self._start_routes(np.arange(self.num_envs))
+        self._hand_on_goals()
+        return self.sims.observe(), {**info, "goal": self.sims.goals.copy()}
+
+    def step(self, actions):
+        obs, reward, terminated, truncated, info = self.vec.step(actions)
+        envs = np.arange(self.num_envs)
+        ended = (self.wp_i == self.last) & (np.linalg.norm(self.sims.xy() - self.wps[envs, self.last], axis=1)
+                                             < self.sims.success_radius) & ~info["autoreset"]
+        info["goal_reached"] = ended
+        self._start_routes(np.flatnonzero(ended | info["autoreset"]))
+        self._hand_on_goals()
+        live = np.flatnonzero(~(terminated | truncated))   # the others reset on the next step anyway
+        obs[live] = self.sims.observe(live)
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        self.vec.close()
