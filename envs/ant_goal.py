@@ -235,9 +235,10 @@ class AntGoalSims:
         """Step sims `idx` by one control step with `action` (n, 8).
 
         Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after, and whether each ant touches a
-        wall after it (n,) bool, only when the reward charges wall contacts (else None). The workers copy the state
-        in and out themselves: that per-env Python then overlaps with the other threads' mj_step
-        (which releases the GIL) instead of running serially on the main thread afterwards.
+        wall after it (n,) bool, only when the reward charges wall contacts (else None). The workers
+        copy the state in and out themselves: that per-env Python then overlaps with the other
+        threads' mj_step (which releases the GIL) instead of running serially on the main thread
+        afterwards.
         """
         m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
         n = len(idx)

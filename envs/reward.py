@@ -9,7 +9,7 @@ Two shaping terms are added on top of Eq. 1 (README, "Reward"): `progress`, the 
 goal (m/s), and `success`, a bonus on the step the goal is reached. Without them goal reaching did
 not improve over a random policy in 12.5M steps (shared REFERENCE, section 2); set both
 coefficients to 0 to train on Eq. 1 alone. A third, `wall_contact` (off by default), charges every
-step that ends with any part of the ant touching a wall: on the same routes the shipped policy
+step that ends with the torso or a shin touching a wall: on the same routes the shipped policy
 turned over in 22% of the episodes among a maze's walls and in 0.8% with the walls taken away
 (BENCHMARKS.md, "Walls turn the ant over").
 """
@@ -29,7 +29,7 @@ class RewardConfig:
     alive: float = 1.0         # c_alive * r_alive per healthy step
     progress: float = 2.0      # shaping: per m/s of velocity toward the goal
     success: float = 5.0       # shaping: bonus on a step that ends within the success radius
-    wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box
+    wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box (envs/model.py)
 
     def to_dict(self) -> dict:
         return asdict(self)
