@@ -32,8 +32,9 @@ FRACTIONS = (0.5, 0.9, 1.0)
 class Args:
     runs: tuple[str, ...] = ()
     """baseline run folders (runs/<method>_<env>_<seed>), each with metrics.mcap and archive.safetensors"""
-    training_logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/policy_metrics.mcap")
-    """the shipped policy's training, in order (pretraining, then the fine-tune)"""
+    training_logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/ft_progress5_policy_metrics.mcap",
+                                      "results/policy_metrics.mcap")
+    """the shipped policy's training, in order (pretraining, then each fine-tune: ft_progress5, ft_explore)"""
     plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
     out: str = "results/search_cost.json"
 
