@@ -101,6 +101,9 @@ class Args:
     a new route starts when one ends; replaces goal resampling. Needs a layout with walls to mean
     anything (e.g. ant_walls with --random-starts)"""
     route_cells: int = 12
+    route_hold_steps: int = 0
+    """with --route-goals, hold a route's final cell this many steps before the next route starts
+    (the evaluation holds it to the end of the episode)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -178,8 +181,9 @@ def main() -> None:
                  "route_cells", "eval_every", "eval_goals", "episode_length", "nthread"):
         if getattr(args, name) < 1:   # 0 would divide by zero or never step, after minutes of setup
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-    if args.goal_hold_steps < 0:
-        raise UserError(f"--goal-hold-steps must be 0 or more, got {args.goal_hold_steps}")
+    for name in ("goal_hold_steps", "route_hold_steps"):
+        if getattr(args, name) < 0:
+            raise UserError(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
     if args.init_action_std is not None and not args.init_action_std > 0:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
     if args.num_envs * args.num_steps < args.num_minibatches:
@@ -212,7 +216,7 @@ def main() -> None:
                             reward_config=args.reward, flip_terminates=args.terminate_on_flip,
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
-        envs = RouteGoals(envs, max_route_cells=args.route_cells, seed=args.seed)
+        envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed)
     agent = Agent(hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)

@@ -65,15 +65,18 @@ class RouteGoals:
     """A training vector env (`AntGoalVectorEnv`, built without goal resampling) whose goals follow
     routes; the same reset/step interface and spaces.
 
-    On reset, and whenever an env's route ends (its final cell reached within the success radius,
-    `info["goal_reached"]`) or the env resets, it starts a new route from the free cell nearest to
-    the torso to a cell drawn uniformly among those 1 to `max_route_cells` graph steps away. After
+    On reset, and whenever an env's route ends or the env resets, it starts a new route from the
+    free cell nearest to the torso to a cell drawn uniformly among those 1 to `max_route_cells`
+    graph steps away. A route ends `hold_steps` steps after its final cell was first reached
+    within the success radius (`info["goal_reached"]` marks that step): the evaluation holds the
+    final cell to the end of the episode, and an ant that never trained to stand still beside a
+    wall turns over there. After
     every step the goals are moved on by `follow_route` and the observations recomputed, so that
     reward (computed inside the step, toward the goal of that step) and observation stay consistent.
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
-                 seed: int = 0):
+                 hold_steps: int = 0, seed: int = 0):
         if vec.sims.resample_goal_on_success:
             raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
         self.vec, self.sims = vec, vec.sims
@@ -81,6 +84,7 @@ class RouteGoals:
         self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
         self.observation_space, self.action_space = vec.observation_space, vec.action_space
         self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
+        self.hold_steps = int(hold_steps)
         _, self.centers, self.edges = cell_graph(vec.layout)
         self.cells = [u for u, vs in self.edges.items() if vs]          # free cells with a way out
         if not self.cells:
@@ -91,6 +95,7 @@ class RouteGoals:
         self.wps = np.zeros((self.num_envs, K, 2))
         self.last = np.zeros(self.num_envs, dtype=int)
         self.wp_i = np.zeros(self.num_envs, dtype=int)
+        self.hold_left = np.full(self.num_envs, -1)    # steps until the route ends; -1: final cell not reached
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
         """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
@@ -117,7 +122,7 @@ class RouteGoals:
         for e, p in zip(envs.tolist(), xy):
             w = self.route_from(p)
             self.wps[e, :len(w)], self.wps[e, len(w):] = w, w[-1]
-            self.last[e], self.wp_i[e] = len(w) - 1, 0
+            self.last[e], self.wp_i[e], self.hold_left[e] = len(w) - 1, 0, -1
 
     def _hand_on_goals(self) -> None:
         envs = np.arange(self.num_envs)
@@ -136,9 +141,12 @@ class RouteGoals:
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.vec.step(actions)
         envs = np.arange(self.num_envs)
-        ended = (self.wp_i == self.last) & (np.linalg.norm(self.sims.xy() - self.wps[envs, self.last], axis=1)
-                                             < self.sims.success_radius) & ~info["autoreset"]
-        info["goal_reached"] = ended
+        arrived = ((self.hold_left < 0) & (self.wp_i == self.last) & ~info["autoreset"]
+                   & (np.linalg.norm(self.sims.xy() - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
+        info["goal_reached"] = arrived
+        self.hold_left[arrived] = self.hold_steps
+        ended = self.hold_left == 0
+        self.hold_left[self.hold_left > 0] -= 1
         self._start_routes(np.flatnonzero(ended | info["autoreset"]))
         self._hand_on_goals()
         live = np.flatnonzero(~(terminated | truncated))   # the others reset on the next step anyway

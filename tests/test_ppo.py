@@ -513,6 +513,25 @@ def test_route_goals_follow_walkable_paths_and_chain_routes():
     assert (reached >= 2).all(), reached
 
 
+def test_route_goals_hold_the_final_cell_before_the_next_route():
+    from envs.routes import RouteGoals
+    vec = _maze_vec(1)
+    routes = RouteGoals(vec, max_route_cells=3, hold_steps=20, seed=1)
+    routes.reset(seed=1)
+    vec.sims._physics = lambda idx, action: (vec.sims.xy(idx), vec.sims.qpos(idx), vec.sims.qvel(idx), None)
+    final = routes.wps[0, routes.last[0]].copy()
+    vec.sims._qpos[0][:2] = final                   # the torso put on the final cell, the route followed
+    routes.wp_i[0] = routes.last[0]
+    goals = []
+    for _ in range(25):
+        _, _, _, _, info = routes.step(np.zeros((1, 8)))
+        goals.append(vec.sims.goals[0].copy())
+        if len(goals) == 1:
+            assert info["goal_reached"][0]
+    held = [np.allclose(g, final) for g in goals]
+    assert all(held[:20]) and not held[20]          # 20 steps on it, then a new route's first goal
+
+
 def test_route_goals_refuse_a_resampling_env_and_a_wall_free_layout():
     from envs import AntGoalVectorEnv
     from envs.routes import RouteGoals
