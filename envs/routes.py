@@ -70,9 +70,9 @@ class RouteGoals:
     graph steps away. A route ends `hold_steps` steps after its final cell was first reached
     within the success radius (`info["goal_reached"]` marks that step): the evaluation holds the
     final cell to the end of the episode, and an ant that never trained to stand still beside a
-    wall turns over there. After
-    every step the goals are moved on by `follow_route` and the observations recomputed, so that
-    reward (computed inside the step, toward the goal of that step) and observation stay consistent.
+    wall turns over there. After every step the goals are moved on by `follow_route` and the
+    observations recomputed, so that reward (computed inside the step, toward the goal of that
+    step) and observation stay consistent.
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
