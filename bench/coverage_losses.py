@@ -1,6 +1,6 @@
 """Where corrected coverage of the reachable cells is lost, cell by cell.
 
-    python bench/coverage_losses.py --plan runs/generalization/plan_maze_3x2_s4.json --num-evals 2
+    python bench/coverage_losses.py --plan results/generalization_plans/plan_maze_3x2_s4.json --num-evals 2
 
 Re-evaluates a plan with the evaluator's rule (`eval_corrected.evaluate_routes`, independent reset
 noise) and sorts every ground-truth reachable cell that the corrected archive leaves empty by the
@@ -37,7 +37,7 @@ from policy import atomic_write, load_policy  # noqa: E402
 
 @dataclass
 class Args:
-    plan: str = "runs/generalization/plan_maze_3x2_s4.json"
+    plan: str = "results/generalization_plans/plan_maze_3x2_s4.json"
     ckpt: str | None = None
     """default: the plan's"""
     num_evals: int = 2
