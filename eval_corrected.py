@@ -229,6 +229,14 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
                           nthread=nthread, progress=progress)
 
 
+def filled_cells(layout: Layout, archive) -> np.ndarray:
+    """Boolean (nx, ny): the cells of a GridArchive that hold an elite."""
+    filled = np.zeros(layout.resolution, dtype=bool)
+    if archive.stats.num_elites:
+        filled[tuple(archive.int_to_grid_index(archive.data()["index"]).T)] = True
+    return filled
+
+
 def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
                       aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
     """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny).
@@ -250,9 +258,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         dem_grid[tuple(c)] = e
     stats = archive.stats
     reachable, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
-    filled = np.zeros(layout.resolution, dtype=bool)
-    if stats.num_elites:
-        filled[tuple(archive.int_to_grid_index(archive.data()["index"]).T)] = True
+    filled = filled_cells(layout, archive)
     metrics = {
         "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
         "coverage": float(stats.coverage),

@@ -23,7 +23,8 @@ import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import PASS_RADIUS, follow_route, load_plan  # noqa: E402
+from envs.routes import follow_route  # noqa: E402
+from eval_corrected import PASS_RADIUS, load_plan  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 

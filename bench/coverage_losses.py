@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from envs import run_cli  # noqa: E402
 from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import corrected_metrics, evaluate_routes, load_plan, routes_from_plan  # noqa: E402
+from eval_corrected import corrected_metrics, evaluate_routes, filled_cells, load_plan, routes_from_plan  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -84,9 +84,7 @@ def main() -> None:
                           lookahead=args.lookahead, pass_radius=args.pass_radius, route_actions=args.route_actions)
     cells = [r.cell for r in routes]
     metrics, archive, _ = corrected_metrics(layout, cells, res)
-    filled = np.zeros(layout.resolution, dtype=bool)
-    if metrics["filled_cells"]:
-        filled[tuple(archive.int_to_grid_index(archive.data()["index"]).T)] = True
+    filled = filled_cells(layout, archive)
     reachable = reachable_cells(layout)
     causes = classify({c: u for u, c in enumerate(cells)}, res, filled, reachable)
     counts = Counter(causes.values())

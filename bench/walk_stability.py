@@ -51,6 +51,7 @@ def walk(ckpt: str, args: Args) -> dict:
         obs = sims.observe(idx)
         alive = np.ones(args.envs, dtype=bool)
         flip_step = np.full(args.envs, -1)
+        end_step = np.full(args.envs, args.steps)     # the step a walk ended: a flip, a fall, or the last
         walked = np.zeros(args.envs)
         goals = np.zeros(args.envs, dtype=int)
         for t in tqdm(range(1, args.steps + 1), desc=Path(ckpt).stem, unit="step", dynamic_ncols=True):
@@ -63,6 +64,7 @@ def walk(ckpt: str, args: Args) -> dict:
             goals[a] += info["goal_reached"]
             down = torso_up(sims.qpos(a)[:, 3:7]) < 0.0
             flip_step[a[down]] = t
+            end_step[a[down | term]] = t
             alive[a[down | term]] = False
         fell = ~alive & (flip_step < 0)
     finally:
@@ -70,8 +72,7 @@ def walk(ckpt: str, args: Args) -> dict:
     km = walked.sum() / 1000.0
     return {"ckpt": ckpt, "episodes": args.envs, "steps": args.steps, "flipped": float((flip_step >= 0).mean()),
             "fell": float(fell.mean()), "km_walked": float(km), "flips_per_km": float((flip_step >= 0).sum() / km),
-            "mean_speed_m_s": float(walked.sum() / (np.where(alive, args.steps, np.maximum(flip_step, 1)).sum()
-                                                    * sims.dt)),
+            "mean_speed_m_s": float(walked.sum() / (end_step.sum() * sims.dt)),
             "goals_reached": int(goals.sum()), "median_flip_step": float(np.median(flip_step[flip_step >= 0]))
             if (flip_step >= 0).any() else None}
 

@@ -91,11 +91,8 @@ class AntGoalSims:
         self.hold_left = np.full(num, -1, dtype=np.int64)   # steps until a reached goal is resampled; -1: not reached
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
-        self._wall_geoms = frozenset(g for g in range(self.model.ngeom)
-                                     if (mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
-                                     .startswith(("wall_", "box_")))
-        self._is_wall_geom = np.zeros(self.model.ngeom, dtype=bool)
-        self._is_wall_geom[list(self._wall_geoms)] = True
+        self._is_wall_geom = np.array([(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
+                                       .startswith(("wall_", "box_")) for g in range(self.model.ngeom)], dtype=bool)
         self.nthread = max(1, int(nthread))
         self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
         # Views into each MjData, made once: every attribute access on an MjData builds a new
@@ -243,7 +240,7 @@ class AntGoalSims:
         m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
         n = len(idx)
         xy_before, qpos, qvel = np.empty((n, 2)), np.empty((n, m.nq)), np.empty((n, m.nv))
-        touch = np.zeros(n, dtype=bool) if self.reward_config.wall_contact and self._wall_geoms else None
+        touch = np.zeros(n, dtype=bool) if self.reward_config.wall_contact and self._is_wall_geom.any() else None
         sims = idx.tolist()
 
         def run(rows: range) -> None:

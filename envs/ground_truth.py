@@ -39,15 +39,15 @@ def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
 
 
 def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
-               step: float = 0.1) -> tuple[np.ndarray, np.ndarray, dict]:
+               step: float = 0.1) -> tuple[np.ndarray, dict]:
     """The walkable graph of archive cells, from the geometry alone.
 
     Grid = the archive's cells plus `margin` rings outside the bounds (the world does not end at
-    the bounds; AntTrap's only exit lies at x < 0). Returns the cell indices (nx + 2m, ny + 2m, 2)
-    of that grid (archive indices, so the rings are negative or >= resolution), their centres (m)
-    and the edges: grid position (a, b) -> list of 8-neighbouring grid positions whose centres keep
-    `body_radius` from every wall along the straight segment between them, for every free cell (a
-    cell whose centre keeps that clearance).
+    the bounds; AntTrap's only exit lies at x < 0; grid position (a, b) is archive cell
+    (a - m, b - m)). Returns the grid's cell centres (nx + 2m, ny + 2m, 2), m, and the edges: grid
+    position (a, b) -> list of 8-neighbouring grid positions whose centres keep `body_radius` from
+    every wall along the straight segment between them, for every free cell (a cell whose centre
+    keeps that clearance).
     """
     nx, ny = layout.resolution
     m = int(margin)
@@ -71,7 +71,7 @@ def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int
         for (ua, ub), (va, vb) in zip(u[clear].tolist(), v[clear].tolist()):
             edges[(ua, ub)].append((va, vb))
             edges[(va, vb)].append((ua, ub))
-    return idx, centers, edges
+    return centers, edges
 
 
 def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
@@ -80,9 +80,9 @@ def reachable_cells(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin
     may pass through the rings outside the bounds, as the planner's may)."""
     nx, ny = layout.resolution
     m = int(margin)
-    idx, _, edges = cell_graph(layout, body_radius, margin, step)
+    centers, edges = cell_graph(layout, body_radius, margin, step)
     start = tuple(int(c) + m for c in layout.cell_of(layout.start))
-    seen = np.zeros(idx.shape[:2], dtype=bool)
+    seen = np.zeros(centers.shape[:2], dtype=bool)
     if start in edges:
         seen[start] = True
         todo = deque([start])

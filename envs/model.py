@@ -26,8 +26,8 @@ def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
 
     Walls get contype = conaffinity = WALL_BIT, and the ant's `WALL_COLLIDERS` that bit in their
     contype too, so that walls meet the torso and the shins (the ant's geoms have conaffinity 0 and
-    only touch geoms whose conaffinity matches their contype; all keep bit 1 for the floor). The integrator is Euler by
-    default: about 5x faster than ant.xml's RK4 here, and stable at dt = 0.01 (README, "Physics").
+    only touch geoms whose conaffinity matches their contype; all keep bit 1 for the floor). The
+    integrator is Euler by default: about 5x faster than ant.xml's RK4 here, and stable at dt = 0.01 (README, "Physics").
     """
     spec = mujoco.MjSpec.from_file(str(ANT_XML))
     spec.option.integrator = {

@@ -85,7 +85,7 @@ class RouteGoals:
         self.observation_space, self.action_space = vec.observation_space, vec.action_space
         self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
         self.hold_steps = int(hold_steps)
-        _, self.centers, self.edges = cell_graph(vec.layout)
+        self.centers, self.edges = cell_graph(vec.layout)
         self.cells = [u for u, vs in self.edges.items() if vs]          # free cells with a way out
         if not self.cells:
             raise UserError(f"--route-goals: layout '{vec.layout.name}' has no two joined free cells to route between")

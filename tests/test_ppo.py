@@ -532,12 +532,12 @@ def test_route_goals_hold_the_final_cell_before_the_next_route():
     assert all(held[:20]) and not held[20]          # 20 steps on it, then a new route's first goal
 
 
-def test_route_goals_refuse_a_resampling_env_and_a_wall_free_layout():
+def test_route_goals_refuse_a_resampling_env_and_need_no_walls():
     from envs import AntGoalVectorEnv
     from envs.routes import RouteGoals
     with pytest.raises(ValueError, match="without resample_goal_on_success"):
         RouteGoals(_maze_vec(2, resample_goal_on_success=True))
-    # open floor: every cell is joined, so routes exist; a layout whose cells all touch walls has none
+    # open floor: every cell is joined to its neighbours, so routes exist without walls too
     assert RouteGoals(AntGoalVectorEnv(2, "ant_open", nthread=1)).cells
 
 
