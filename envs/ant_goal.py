@@ -33,7 +33,7 @@ SIGHT_CLEARANCE = 0.5                   # goals in sight: the torso's straight p
 CANDIDATES = 64                         # draws per random start or goal in sight, tested at once
 CLEARANCE_STEP = 0.1                    # raster spacing (m) of the wall clearance those draws look up
 REWARD_TERMS = ("reward_goal", "reward_ctrl", "reward_orientation", "reward_angvel", "reward_alive",
-                "reward_progress", "reward_success", "reward_wall_contact")
+                "reward_progress", "reward_success", "reward_wall_contact", "reward_fall")
 
 
 def _observation_space() -> spaces.Box:

@@ -11,7 +11,9 @@ not improve over a random policy in 12.5M steps (shared REFERENCE, section 2); s
 coefficients to 0 to train on Eq. 1 alone. A third, `wall_contact` (off by default), charges every
 step that ends with the torso or a shin touching a wall: on the same routes the shipped policy
 turned over in 22% of the episodes among a maze's walls and in 0.8% with the walls taken away
-(BENCHMARKS.md, "Walls turn the ant over").
+(BENCHMARKS.md, "Walls turn the ant over"). A fourth, `fall` (off by default), is a one-off charge on
+the step an episode ends unhealthy (fallen, or turned over with `flip_terminates`): ending early
+already forfeits the rest of the episode's reward, and this makes it cost more than a fast gait gains.
 """
 from __future__ import annotations
 
@@ -30,6 +32,7 @@ class RewardConfig:
     progress: float = 2.0      # shaping: per m/s of velocity toward the goal
     success: float = 5.0       # shaping: bonus on a step that ends within the success radius
     wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box (envs/model.py)
+    fall: float = 0.0          # shaping: once, on the step the ant falls or turns over (the episode's last)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -65,6 +68,7 @@ def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarr
         "reward_success": cfg.success * success.astype(float),
         "reward_wall_contact": cfg.wall_contact * (np.zeros(len(dist)) if wall_contact is None
                                                    else wall_contact.astype(float)),
+        "reward_fall": cfg.fall * (~healthy).astype(float),
     }
 
 

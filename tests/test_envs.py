@@ -368,13 +368,18 @@ def test_reached_goal_is_held_for_goal_hold_steps_then_resampled():
 @pytest.mark.parametrize("flip_terminates", [False, True])
 def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_terminates):
     import mujoco
-    vec = AntGoalVectorEnv(2, "ant_open", nthread=1, flip_terminates=flip_terminates)
+    from envs.reward import RewardConfig
+    vec = AntGoalVectorEnv(2, "ant_open", nthread=1, flip_terminates=flip_terminates,
+                           reward_config=RewardConfig(fall=-7.0))
     vec.reset(seed=0)
     d = vec.sims.datas[1]
     d.qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]          # upside down, torso height inside the healthy range
     mujoco.mj_forward(vec.model, d)
-    _, _, terminated, _, _ = vec.step(np.zeros((2, 8)))
+    _, _, terminated, _, info = vec.step(np.zeros((2, 8)))
     assert list(terminated) == [False, flip_terminates]
+    # the fall charge comes once, with the termination; an upright ant, or a flip that does not end
+    # the episode, is not charged
+    assert list(info["reward_fall"]) == [0.0, -7.0 if flip_terminates else 0.0]
 
 
 def _corridor_layout(**fields) -> envs.Layout:
