@@ -67,10 +67,6 @@ class Args:
     average), in metres: an edge the ant walks slower than edge_speed (pressed along a wall, around a
     corner it brushes) costs more than its length, so among equally short paths the plan takes the
     one the ant walks freely. 0: the length alone (the paper's weight)"""
-    failed_trial_cost: float = 0.0
-    """metres added to an edge's cost for each trial of its probe that failed: an edge that holds
-    with some trials failing (near a wall, where the ant may turn over) costs more than one that
-    every trial walks. 0: off"""
     margin: int = 2
     """planning cells added outside the archive bounds on every side: the world goes on past the
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
@@ -233,8 +229,8 @@ class ProbeRunner:
 
 
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
-         band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, failed_trial_cost: float = 0.0,
-         step_dt: float = 0.05, journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
+         band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, step_dt: float = 0.05,
+         journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
 
     Which nodes are settled (popped) when:
@@ -246,8 +242,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
       start in the slots freed by ended ones, so the batch never drains between rounds. With band 0
       this is exact Dijkstra, in parallel.
     `edge_speed` (m/s, 0: off) raises an edge's cost to edge_speed * its probe's time (steps of
-    `step_dt` s) where that is more than its length; `failed_trial_cost` (m) is added per failed trial
-    of the probe. Cells are archive indices (i, j); margin cells
+    `step_dt` s) where that is more than its length. Cells are archive indices (i, j); margin cells
     have indices below 0 or from nx on. Returns `dist` (nx + 2m, ny + 2m; path cost in metres, the
     path's length where no edge was slow) and `parent` (nx + 2m, ny + 2m, 2) indexed by
     (i + m, j + m), the margin m, and probe counts.
@@ -269,13 +264,11 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         return float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
 
     def cost(p: Probe) -> float:
-        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow, plus
-        `failed_trial_cost` per failed trial."""
-        penalty = failed_trial_cost * (len(p.trial_success) - sum(p.trial_success))
+        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow."""
         if edge_speed <= 0:
-            return weight(p) + penalty
+            return weight(p)
         t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
-        return max(weight(p), edge_speed * float(t)) + penalty
+        return max(weight(p), edge_speed * float(t))
 
     states = {start: start_state}
     dist[at(start)] = 0.0
@@ -457,9 +450,9 @@ def main() -> None:
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
-                                                      args.edge_speed, args.failed_trial_cost) < 0:
-        raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
-                        "--edge-speed and --failed-trial-cost non-negative")
+                                                      args.edge_speed) < 0:
+        raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift and "
+                        "--edge-speed non-negative")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -479,8 +472,7 @@ def main() -> None:
     t0 = time.time()
     try:
         result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
-                      edge_speed=args.edge_speed, failed_trial_cost=args.failed_trial_cost, step_dt=runner.sims.dt,
-                      journal_path=journal, resume=args.resume)
+                      edge_speed=args.edge_speed, step_dt=runner.sims.dt, journal_path=journal, resume=args.resume)
     finally:
         runner.close()
     wall = time.time() - t0

@@ -33,8 +33,10 @@ class Args:
     runs: tuple[str, ...] = ()
     """baseline run folders (runs/<method>_<env>_<seed>), each with metrics.mcap and archive.safetensors"""
     training_logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/ft_progress5_policy_metrics.mcap",
-                                      "results/policy_metrics.mcap")
-    """the shipped policy's training, in order (pretraining, then each fine-tune: ft_progress5, ft_explore)"""
+                                      "results/ft_explore_policy_metrics.mcap", "results/study_ft_explore2_metrics.mcap",
+                                      "results/study_ft_wallshy_metrics.mcap", "results/policy_metrics.mcap")
+    """the shipped policy's training, in order: the pretraining, then each fine-tune of its config's
+    init_from chain (ft_progress5, ft_explore, ft_explore2, ft_wallshy, ft_fall)"""
     plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
     out: str = "results/search_cost.json"
 
@@ -80,8 +82,9 @@ def main() -> None:
     lines = ["# What each method spent on its archive", "",
              "Written by `python bench/search_cost.py`. Baselines: coverage of the search's own archive (before "
              "re-evaluation) and the env steps / wall time at which it first reached 50%, 90% and 100% of its final "
-             "value. GCRL + Dijkstra: the policy is trained once, on the open floor, for every task; each task then "
-             "costs one plan. All on the same 2-core CPU.", "",
+             "value. GCRL + Dijkstra: the policy is trained once for every task (its training chain, on the open "
+             "floor and then among walls, none of them the tasks' own); each task then costs one plan. All on the "
+             "same 2-core CPU.", "",
              "| method | env | env steps | wall | search coverage | 50% of it at | 90% at | 100% at |",
              "|---|---|---|---|---|---|---|---|"]
     for env, p in out["gcrl"]["planning"].items():

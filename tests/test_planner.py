@@ -138,28 +138,6 @@ def test_frontier_mode_probes_in_large_batches_and_async_keeps_slots_busy():
     assert runners["async"].step_calls < runners["frontier"].step_calls < runners["exact"].step_calls
 
 
-def test_failed_trial_cost_charges_edges_that_some_trials_fail():
-    """With failed_trial_cost C, an edge whose probe held with k of its trials failing costs its length
-    + k C: exact Dijkstra's distances equal networkx's with those costs."""
-    layout = small_layout()
-
-    def fragile(p):     # into the column x in [2, 3) only the unjittered trial walks
-        return p.dst[0] == 2
-    runner = StraightLineRunner(layout, trials=3, min_successes=1, fragile=fragile)
-    res = dp.plan(layout, runner, np.zeros(2), mode="async", band=0.0, failed_trial_cost=1.5, progress=False)
-    dg = nx.DiGraph()
-    for u, v in truth_graph(layout).edges():
-        for a, b in ((u, v), (v, u)):
-            length = float(np.linalg.norm(layout.cell_center(a) - layout.cell_center(b)))
-            dg.add_edge(a, b, weight=length + (2 * 1.5 if b[0] == 2 else 0.0))
-    truth = nx.single_source_dijkstra_path_length(dg, (0, 0))
-    for c, d in truth.items():
-        assert res["dist"][c] == pytest.approx(d, abs=1e-9), c
-    plain = dp.plan(layout, StraightLineRunner(layout, trials=3, min_successes=1, fragile=fragile), np.zeros(2),
-                    band=0.0, progress=False)
-    assert res["dist"][2, 0] == pytest.approx(plain["dist"][2, 0] + 3.0)   # no way around the column
-
-
 def test_edge_speed_costs_slow_edges_by_their_time():
     """With edge_speed, an edge costs max(length, edge_speed * probe time): exact Dijkstra's distances
     equal networkx's on the true graph with those costs, and routes bend around the slow edges."""
