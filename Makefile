@@ -33,7 +33,7 @@ reproduce: $(STAMP)
 	$(BIN)/python dijkstra_planner.py --env ant_trap
 	$(BIN)/python dijkstra_planner.py --env ant_maze
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 3
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
 	$(BIN)/python report.py
 
 # the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)
