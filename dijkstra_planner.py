@@ -10,7 +10,7 @@ and rolls the policy out for at most `probe_steps`; it succeeds if the torso com
 `success_radius` of the centre. A probe that improves the neighbour's distance stores its end state
 as the neighbour's saved state.
 
-Two departures from the paper's plain rule, both measured on the generated mazes (README, "New
+Three departures from the paper's plain rule, all measured on the generated mazes (README, "New
 mazes"), make the plan one the ant can follow from any start:
 - reliable edges: each probe runs `trials` times, the first from the saved state itself and the
   others from copies with the hinge angles and all velocities jittered by up to `trial_noise` and
@@ -18,7 +18,11 @@ mazes"), make the plan one the ant can follow from any start:
 - edge cost: the Euclidean distance between the cell centres (the paper's weight), raised to
   `edge_speed` times the probe's time where the ant walked slower than `edge_speed`. Shortest
   paths otherwise hug walls: among equally short paths the plan took waypoints 0.5 m from a wall
-  that a probe reached slowly from its saved state and an ant arriving along the route did not.
+  that a probe reached slowly from its saved state and an ant arriving along the route did not;
+- contact cost: `contact_cost` metres more for the fraction of the probe's trials in which the ant
+  touched a wall. The ant turns over where its shins meet a wall at speed (BENCHMARKS.md, "Walls
+  turn the ant over"); a touch in a probe marks an edge where that can happen, and the plan goes
+  around it where a way keeps off the walls. The planner learns of a wall only by touching it.
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -67,6 +71,11 @@ class Args:
     average), in metres: an edge the ant walks slower than edge_speed (pressed along a wall, around a
     corner it brushes) costs more than its length, so among equally short paths the plan takes the
     one the ant walks freely. 0: the length alone (the paper's weight)"""
+    contact_cost: float = 2.0
+    """metres added to an edge's cost for the fraction of its probe's trials in which the ant touched a
+    wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
+    the plan then takes the one that keeps off the walls, which is where the ant turns over. The
+    planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
     margin: int = 2
     """planning cells added outside the archive bounds on every side: the world goes on past the
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
@@ -106,6 +115,8 @@ class Probe:
     """end state of the first successful trial, kept only if the probe succeeds"""
     trial_steps: list[int] = field(default_factory=list)
     trial_success: list[bool] = field(default_factory=list)
+    trial_contact: list[bool] = field(default_factory=list)
+    """whether the ant touched a wall during each trial (recorded only when the runner tracks contacts)"""
     _left: int = field(default=0, repr=False)          # trials not yet ended
     _states: dict = field(default_factory=dict, repr=False)    # end states of successful trials
     known: bool = False
@@ -134,11 +145,11 @@ class ProbeRunner:
 
     def __init__(self, agent, layout: Layout, probe_steps: int, success_radius: float, batch: int, nthread: int,
                  trials: int = 1, min_successes: int = 1, trial_noise: float = 0.1, trial_shift: float = 0.0,
-                 seed: int = 0):
+                 seed: int = 0, track_contact: bool = False):
         self.agent, self.layout, self.probe_steps = agent, layout, probe_steps
         self.trial_noise, self.trial_shift, self.seed = trial_noise, trial_shift, seed
         self.sims = AntGoalSims(layout, batch, success_radius=success_radius,
-                                max_episode_steps=10**9, nthread=nthread)
+                                max_episode_steps=10**9, nthread=nthread, track_wall_contact=track_contact)
         self._init_slots(batch, trials, min_successes)
 
     @classmethod
@@ -146,7 +157,7 @@ class ProbeRunner:
         """The runner the command line's `Args` describe (probe length, radius, batch, trials)."""
         return cls(agent, layout, args.probe_steps, float(args.success_radius), args.batch, args.nthread,
                    trials=args.trials, min_successes=args.min_successes, trial_noise=args.trial_noise,
-                   trial_shift=args.trial_shift, seed=args.seed)
+                   trial_shift=args.trial_shift, seed=args.seed, track_contact=args.contact_cost > 0)
 
     def _init_slots(self, batch: int, trials: int = 1, min_successes: int = 1) -> None:
         if not 1 <= min_successes <= trials:
@@ -159,6 +170,7 @@ class ProbeRunner:
         self.replaying = np.zeros(batch, dtype=bool)      # the slot holds a known probe
         self.replay_steps = np.zeros(batch, dtype=int)
         self.slot_t = np.zeros(batch, dtype=int)
+        self.slot_contact = np.zeros(batch, dtype=bool)   # the slot's trial has touched a wall
         self.env_steps = self.step_calls = 0
 
     @property
@@ -171,6 +183,7 @@ class ProbeRunner:
         for p in probes:
             if not p.known:
                 p.trial_steps, p.trial_success = [0] * self.trials, [False] * self.trials
+                p.trial_contact = [False] * self.trials
             p._left = self.trials
             self.queue.extend((p, k) for k in range(self.trials))
 
@@ -178,6 +191,7 @@ class ProbeRunner:
         for s in np.flatnonzero(~self.occupied)[:len(self.queue)].tolist():
             p, k = self.queue.popleft()
             self.slot_probe[s], self.slot_trial[s], self.slot_t[s], self.occupied[s] = p, k, 0, True
+            self.slot_contact[s] = False
             self.replaying[s] = p.known
             if p.known:
                 self.replay_steps[s] = p.trial_steps[k]
@@ -196,6 +210,7 @@ class ProbeRunner:
                 ok, state = ended[s]
                 p.trial_success[k] = bool(ok)
                 p.trial_steps[k] = int(self.slot_t[s])
+                p.trial_contact[k] = bool(self.slot_contact[s])
                 if state is not None:
                     p._states[k] = state
             self.slot_probe[s], self.occupied[s] = None, False
@@ -220,6 +235,7 @@ class ProbeRunner:
         sims = self.sims
         _, _, term, _, info = sims.step(self.agent.act(sims.observe(slots)), slots)
         self.env_steps += len(slots)
+        self.slot_contact[slots] |= info["wall_contact"]
         ended = info["success"] | term | (self.slot_t[slots] + 1 >= self.probe_steps)
         return {int(s): (bool(ok), sims.get_state([s])[0] if ok else None)
                 for s, ok in zip(slots[ended], info["success"][ended])}
@@ -229,7 +245,8 @@ class ProbeRunner:
 
 
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
-         band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, step_dt: float = 0.05,
+         band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, contact_cost: float = 0.0,
+         step_dt: float = 0.05,
          journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
 
@@ -242,7 +259,8 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
       start in the slots freed by ended ones, so the batch never drains between rounds. With band 0
       this is exact Dijkstra, in parallel.
     `edge_speed` (m/s, 0: off) raises an edge's cost to edge_speed * its probe's time (steps of
-    `step_dt` s) where that is more than its length. Cells are archive indices (i, j); margin cells
+    `step_dt` s) where that is more than its length; `contact_cost` (m, 0: off) adds that many metres
+    times the fraction of the probe's trials that touched a wall. Cells are archive indices (i, j); margin cells
     have indices below 0 or from nx on. Returns `dist` (nx + 2m, ny + 2m; path cost in metres, the
     path's length where no edge was slow) and `parent` (nx + 2m, ny + 2m, 2) indexed by
     (i + m, j + m), the margin m, and probe counts.
@@ -264,11 +282,13 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         return float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
 
     def cost(p: Probe) -> float:
-        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow."""
-        if edge_speed <= 0:
-            return weight(p)
-        t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
-        return max(weight(p), edge_speed * float(t))
+        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow or
+        touched a wall."""
+        c = weight(p)
+        if edge_speed > 0:
+            t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
+            c = max(c, edge_speed * float(t))
+        return c + contact_cost * float(np.mean(p.trial_contact)) if contact_cost > 0 else c
 
     states = {start: start_state}
     dist[at(start)] = 0.0
@@ -290,7 +310,8 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             known[(tuple(j["src"]), tuple(j["dst"]))] = Probe(
                 tuple(j["src"]), tuple(j["dst"]), j["success"],
                 _decode(j["state"]) if j["success"] else None, trial_steps=trial_steps,
-                trial_success=j.get("trial_success", [j["success"]]), known=True)
+                trial_success=j.get("trial_success", [j["success"]]),
+                trial_contact=j.get("trial_contact", [False] * len(trial_steps)), known=True)
     journal = open(journal_path, "a" if resume else "w") if journal_path is not None else None
 
     def top() -> float:
@@ -346,7 +367,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
                 for p in fresh:
                     journal.write(json.dumps({"src": p.src, "dst": p.dst, "success": p.success,
                                               "steps": sum(p.trial_steps), "trial_steps": p.trial_steps,
-                                              "trial_success": p.trial_success,
+                                              "trial_success": p.trial_success, "trial_contact": p.trial_contact,
                                               "state": _encode(p.end_state) if p.success else None}) + "\n")
                 journal.flush()
             for p in finished:     # slot order: deterministic, so that a replay yields the same plan
@@ -450,9 +471,9 @@ def main() -> None:
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
-                                                      args.edge_speed) < 0:
-        raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift and "
-                        "--edge-speed non-negative")
+                                                      args.edge_speed, args.contact_cost) < 0:
+        raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
+                        "--edge-speed and --contact-cost non-negative")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -472,7 +493,7 @@ def main() -> None:
     t0 = time.time()
     try:
         result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
-                      edge_speed=args.edge_speed, step_dt=runner.sims.dt, journal_path=journal, resume=args.resume)
+                      edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt, journal_path=journal, resume=args.resume)
     finally:
         runner.close()
     wall = time.time() - t0

@@ -6,7 +6,7 @@ In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, rando
 bench_env.py), then a full plan with the shipped policy in each of `--modes` (async, the default,
 and frontier, which waits for each round's probes; add `exact` to compare every mode's distances
 with one-node-at-a-time Dijkstra), with the planner's default settings (`--plain`: one trial per
-probe and edge cost = length). Writes bench/results/bench_planner.json (`_plain.json`).
+probe, edge cost = length, no contact cost). Writes bench/results/bench_planner.json (`_plain.json`).
 """
 from __future__ import annotations
 
@@ -43,13 +43,13 @@ def main() -> None:
     ap.add_argument("--band", type=float, default=1.0)
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--plain", action="store_true",
-                    help="one trial per probe and edge cost = length (the paper's rule) instead of the planner's defaults")
+                    help="one trial per probe and edge cost = length, no contact cost (the paper's rule) instead of the planner's defaults")
     a = ap.parse_args()
     torch.set_num_threads(1)
     agent, _ = load_policy(a.ckpt)
     cfg = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
     if a.plain:
-        cfg = dataclasses.replace(cfg, trials=1, min_successes=1, edge_speed=0.0)
+        cfg = dataclasses.replace(cfg, trials=1, min_successes=1, edge_speed=0.0, contact_cost=0.0)
     out = {"planner": "plain" if a.plain else "default"}
     for name in a.layouts:
         dists = {}
@@ -62,7 +62,8 @@ def main() -> None:
             runner = dp.ProbeRunner.from_args(agent, layout, cfg)
             t0 = time.perf_counter()
             res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
-                          edge_speed=cfg.edge_speed, step_dt=runner.sims.dt, progress=False)
+                          edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt,
+                          progress=False)
             wall = time.perf_counter() - t0
             runner.close()
             rate = runner.env_steps / wall

@@ -35,10 +35,12 @@ class Args:
     sizes: tuple[str, ...] = ("2x2", "2x3", "3x3", "2x4", "3x2")
     """generated mazes, rooms 'RxC' (seed = index)"""
     cell: float = 4.0
-    num_evals: int = 2
+    num_evals: int = 4
     shared_noise: bool = False
     """eval_corrected --shared-noise (the protocol before session 6); default: every (cell,
     evaluation) its own reset noise"""
+    contact_cost: float | None = None
+    """dijkstra_planner --contact-cost (default: the planner's)"""
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
     figures: str = "results"
@@ -74,7 +76,8 @@ def main() -> None:
         plan = work / f"plan_{name}.json"
         t0 = time.time()
         sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", plan,
-           "--journal", work / f"plan_{name}.journal.jsonl")
+           "--journal", work / f"plan_{name}.journal.jsonl",
+           *([] if args.contact_cost is None else ["--contact-cost", str(args.contact_cost)]))
         plan_time = time.time() - t0
         (ROOT / args.figures).mkdir(parents=True, exist_ok=True)
         (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())

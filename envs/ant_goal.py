@@ -53,7 +53,9 @@ class AntGoalSims:
     reached: the goal stays put meanwhile, so that a policy learns to stop on it and stay (the
     evaluation holds the final cell as the goal for the rest of the episode). With resampling,
     `info["goal_reached"]` marks the first arrival at a goal (without, it equals `success`);
-    `info["success"]` marks every step within the success radius.
+    `info["success"]` marks every step within the success radius. `info["wall_contact"]` marks the
+    steps that end with the torso or a shin on a wall; it is computed only when the reward charges
+    wall contacts or with `track_wall_contact` (all False otherwise).
     With `flip_terminates`, an ant whose torso turns upside down (up axis below the horizon) is
     unhealthy too: the layouts' height range alone lets an ant on its back live, and earn the alive
     bonus, to the end of the episode.
@@ -69,7 +71,7 @@ class AntGoalSims:
                  resample_goal_on_success: bool = False, goal_hold_steps: int = 0,
                  max_episode_steps: int | None = None, reward_config: RewardConfig | None = None,
                  integrator: str = "euler", nthread: int = 1, flip_terminates: bool = False,
-                 random_starts: bool = False, goals_in_sight: bool = False):
+                 random_starts: bool = False, goals_in_sight: bool = False, track_wall_contact: bool = False):
         self.layout = layout
         self.num = num
         self.model = build_model(layout, integrator)
@@ -90,6 +92,7 @@ class AntGoalSims:
         self.elapsed = np.zeros(num, dtype=np.int64)
         self.hold_left = np.full(num, -1, dtype=np.int64)   # steps until a reached goal is resampled; -1: not reached
         self.rngs = [np.random.default_rng() for _ in range(num)]
+        self.track_wall_contact = track_wall_contact
         self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
         self._is_wall_geom = np.array([(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
                                        .startswith(("wall_", "box_")) for g in range(self.model.ngeom)], dtype=bool)
@@ -232,7 +235,8 @@ class AntGoalSims:
         """Step sims `idx` by one control step with `action` (n, 8).
 
         Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after, and whether each ant touches a
-        wall after it (n,) bool, only when the reward charges wall contacts (else None). The workers
+        wall after it (n,) bool, only when the reward charges wall contacts or `track_wall_contact` is
+        set (else None). The workers
         copy the state in and out themselves: that per-env Python then overlaps with the other
         threads' mj_step (which releases the GIL) instead of running serially on the main thread
         afterwards.
@@ -240,7 +244,8 @@ class AntGoalSims:
         m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
         n = len(idx)
         xy_before, qpos, qvel = np.empty((n, 2)), np.empty((n, m.nq)), np.empty((n, m.nv))
-        touch = np.zeros(n, dtype=bool) if self.reward_config.wall_contact and self._is_wall_geom.any() else None
+        wants_touch = bool(self.reward_config.wall_contact) or self.track_wall_contact
+        touch = np.zeros(n, dtype=bool) if wants_touch and self._is_wall_geom.any() else None
         sims = idx.tolist()
 
         def run(rows: range) -> None:
@@ -288,6 +293,7 @@ class AntGoalSims:
                                     healthy, self.dt),
             descriptor=self.layout.clip_to_bounds(xy), distance=dist, success=success,
             goal=self.goals[idx].copy(), xy=xy.copy(), goal_reached=success & (self.hold_left[idx] < 0),
+            wall_contact=np.zeros(len(idx), dtype=bool) if touch is None else touch,
         )
         if self.resample_goal_on_success:
             left = self.hold_left[idx]
@@ -457,8 +463,7 @@ class AntGoalVectorEnv(VectorEnv):
         # Every key on every step, even one where all envs reset (as all do after a common
         # truncation): reward terms and task_reward are 0 and success False for resetting envs.
         info: dict[str, np.ndarray] = {k: np.zeros(n) for k in REWARD_TERMS + ("task_reward", "distance")}
-        info["success"] = np.zeros(n, dtype=bool)
-        info["goal_reached"] = np.zeros(n, dtype=bool)
+        info.update({k: np.zeros(n, dtype=bool) for k in ("success", "goal_reached", "wall_contact")})
         info.update({k: np.zeros((n, 2)) for k in ("descriptor", "goal", "xy")})
         if len(stepping):
             o, r, te, tr, inf = self.sims.step(actions[stepping], stepping)

@@ -435,24 +435,28 @@ def test_walls_meet_the_torso_and_shins_only_as_in_qdax():
     assert met <= set(WALL_COLLIDERS), f"thighs or hip stubs met a wall: {met - set(WALL_COLLIDERS)}"
 
 
-def test_wall_contact_is_charged_only_while_the_ant_touches_a_wall():
+@pytest.mark.parametrize("charge, track", [(-2.0, False), (0.0, False), (0.0, True)])
+def test_wall_contact_is_charged_and_reported_only_while_the_ant_touches_a_wall(charge, track):
+    """The charge falls exactly on the contact steps (off by default: always 0), and info["wall_contact"]
+    marks them whenever contacts are computed: charged, or tracked for the planner's contact cost."""
     from envs.reward import RewardConfig
     layout = _corridor_layout(start=[0, 1.5], bounds={"low": [-10, -5], "high": [10, 5]},
                               boxes=[{"center": [0, 4], "half_size": [10, 1], "height": 1},
                                      {"center": [0, -4], "half_size": [10, 1], "height": 1}])   # faces at y = +-3
-    for charge in (-2.0, 0.0):
-        sims = envs.AntGoalSims(layout, 2, reward_config=RewardConfig(wall_contact=charge))
-        sims.seed([0, 1])
-        sims.reset()
-        sims.datas[1].xfrc_applied[sims.model.body("torso").id, 1] = PUSH_N   # toward the wall 1.5 m away
-        terms, touching = [], []
-        for _ in range(40):
-            _, _, _, _, info = sims.step(np.zeros((2, 8)))
-            terms.append(info["reward_wall_contact"])
-            touching.append([sims._touches_wall(d) for d in sims.datas])
-        terms, touching = np.array(terms), np.array(touching)
-        assert not touching[:, 0].any() and touching[:, 1].sum() >= 10   # the pushed ant leans on the wall
-        np.testing.assert_array_equal(terms, charge * touching)           # off by default: always 0
+    sims = envs.AntGoalSims(layout, 2, reward_config=RewardConfig(wall_contact=charge), track_wall_contact=track)
+    sims.seed([0, 1])
+    sims.reset()
+    sims.datas[1].xfrc_applied[sims.model.body("torso").id, 1] = PUSH_N   # toward the wall 1.5 m away
+    terms, reported, touching = [], [], []
+    for _ in range(40):
+        _, _, _, _, info = sims.step(np.zeros((2, 8)))
+        terms.append(info["reward_wall_contact"])
+        reported.append(info["wall_contact"])
+        touching.append([sims._touches_wall(d) for d in sims.datas])
+    terms, reported, touching = np.array(terms), np.array(reported), np.array(touching)
+    assert not touching[:, 0].any() and touching[:, 1].sum() >= 10   # the pushed ant leans on the wall
+    np.testing.assert_array_equal(terms, charge * touching)
+    np.testing.assert_array_equal(reported, touching if (charge or track) else np.zeros_like(touching))
 
 
 # --- bad input ----------------------------------------------------------------------------------

@@ -160,6 +160,38 @@ def test_edge_speed_costs_slow_edges_by_their_time():
     assert (res["dist"][np.isfinite(plain["dist"])] >= plain["dist"][np.isfinite(plain["dist"])] - 1e-9).all()
 
 
+class TouchingRunner(StraightLineRunner):
+    """The stand-in with a touch sensor: every trial of an edge into the column x in [2, 3) touches a wall."""
+
+    def _simulate(self, slots):
+        for s in slots.tolist():
+            self.slot_contact[s] |= self.slot_probe[s].dst[0] == 2
+        return super()._simulate(slots)
+
+
+def test_contact_cost_charges_edges_whose_trials_touch_a_wall(tmp_path):
+    """With contact_cost c, an edge whose trials all touched a wall costs its length + c: exact
+    Dijkstra's distances equal networkx's with those costs, and the journal records the contacts."""
+    layout, c, journal = small_layout(), 2.0, tmp_path / "j.jsonl"
+    res = dp.plan(layout, TouchingRunner(layout, trials=3, min_successes=2), np.zeros(2), mode="async", band=0.0,
+                  contact_cost=c, journal_path=journal, progress=False)
+    for line in journal.read_text().splitlines():
+        j = json.loads(line)
+        assert j["trial_contact"] == [j["dst"][0] == 2] * 3
+    dg = nx.DiGraph()
+    for u, v in truth_graph(layout).edges():
+        for a, b in ((u, v), (v, u)):
+            length = float(np.linalg.norm(layout.cell_center(a) - layout.cell_center(b)))
+            dg.add_edge(a, b, weight=length + (c if b[0] == 2 else 0.0))
+    truth = nx.single_source_dijkstra_path_length(dg, (0, 0))
+    for cell, d in truth.items():
+        assert res["dist"][cell] == pytest.approx(d, abs=1e-9), cell
+    plain = dp.plan(layout, TouchingRunner(layout), np.zeros(2), band=0.0, progress=False)
+    np.testing.assert_allclose(res["dist"][:2], plain["dist"][:2])       # the columns before it: as plain
+    beyond = np.isfinite(plain["dist"][3:])      # every way past the wall crosses the touching column once
+    assert (res["dist"][3:][beyond] >= plain["dist"][3:][beyond] + c - 1e-9).all()
+
+
 def into_last_column(p):
     return p.dst[0] == 5
 
