@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import pickle
+import random
 import shutil
 import subprocess
 import sys
@@ -227,7 +227,9 @@ def test_load_policy_accepts_header_size_that_looks_like_pickle(tmp_path, first_
     torch.testing.assert_close(loaded.actor_logstd, agent.actor_logstd)
 
 
-@pytest.mark.parametrize("data", [b"", b"\x00" * 7, os.urandom(4096), b"\xff" * 8 + b"{not json"],
+# fixed "random" bytes: os.urandom began with a pickle opcode (0x80) in 1 run of 256 and got the
+# pickle refusal instead, a right answer to another input
+@pytest.mark.parametrize("data", [b"", b"\x00" * 7, random.Random(0).randbytes(4096), b"\xff" * 8 + b"{not json"],
                          ids=["empty", "short", "random", "huge-header"])
 def test_load_policy_corrupt_bytes(tmp_path, data):
     path = tmp_path / "bad.safetensors"
