@@ -116,7 +116,7 @@ class Probe:
     trial_steps: list[int] = field(default_factory=list)
     trial_success: list[bool] = field(default_factory=list)
     trial_contact: list[bool] = field(default_factory=list)
-    """whether the ant touched a wall during each trial (recorded only when the runner tracks contacts)"""
+    """whether the ant touched a wall (torso or shin) during each trial"""
     _left: int = field(default=0, repr=False)          # trials not yet ended
     _states: dict = field(default_factory=dict, repr=False)    # end states of successful trials
     known: bool = False
@@ -140,16 +140,17 @@ class ProbeRunner:
 
     A probe replayed from the journal (`known`) holds a slot per trial for its recorded number of
     steps without simulating, so a resumed plan schedules, and therefore settles, exactly as the
-    interrupted one did.
+    interrupted one did. Every trial records whether the ant touched a wall, whatever the contact
+    cost (tracking costs nothing measurable: BENCHMARKS.md), so a journal carries it either way.
     """
 
     def __init__(self, agent, layout: Layout, probe_steps: int, success_radius: float, batch: int, nthread: int,
                  trials: int = 1, min_successes: int = 1, trial_noise: float = 0.1, trial_shift: float = 0.0,
-                 seed: int = 0, track_contact: bool = False):
+                 seed: int = 0):
         self.agent, self.layout, self.probe_steps = agent, layout, probe_steps
         self.trial_noise, self.trial_shift, self.seed = trial_noise, trial_shift, seed
         self.sims = AntGoalSims(layout, batch, success_radius=success_radius,
-                                max_episode_steps=10**9, nthread=nthread, track_wall_contact=track_contact)
+                                max_episode_steps=10**9, nthread=nthread, track_wall_contact=True)
         self._init_slots(batch, trials, min_successes)
 
     @classmethod
@@ -157,7 +158,7 @@ class ProbeRunner:
         """The runner the command line's `Args` describe (probe length, radius, batch, trials)."""
         return cls(agent, layout, args.probe_steps, float(args.success_radius), args.batch, args.nthread,
                    trials=args.trials, min_successes=args.min_successes, trial_noise=args.trial_noise,
-                   trial_shift=args.trial_shift, seed=args.seed, track_contact=args.contact_cost > 0)
+                   trial_shift=args.trial_shift, seed=args.seed)
 
     def _init_slots(self, batch: int, trials: int = 1, min_successes: int = 1) -> None:
         if not 1 <= min_successes <= trials:

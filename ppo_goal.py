@@ -303,7 +303,7 @@ def main() -> None:
                 ep_return[live] += reward[live]
                 ep_len[live] += 1
                 ep_goals[live] += info["goal_reached"][live]
-                ep_walls[live] += info["reward_wall_contact"][live] != 0
+                ep_walls[live] += info["wall_contact"][live]
                 for i in np.flatnonzero(term | trunc):
                     recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
                     recent["goals"].append(ep_goals[i]); recent["walls"].append(ep_walls[i] / max(ep_len[i], 1))
