@@ -279,8 +279,17 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     return metrics, archive, dem_grid
 
 
+def route_waypoints(path: list) -> np.ndarray:
+    """A plan cell's path (k, 2) as the waypoints to follow. A path starts at the start cell's
+    centre, but the planner probed the start's edges from the reset state itself (on AntTrap 0.53 m
+    from that centre, deeper into the U), so the route leaves that waypoint out: steering at it
+    first sent the ant the wrong way before it turned back to leave the trap. A route to the start cell
+    keeps it."""
+    return np.asarray(path[1:] if len(path) > 1 else path, dtype=float).reshape(-1, 2)
+
+
 def routes_from_plan(plan: dict) -> list[Route]:
-    return [Route(tuple(c["index"]), np.asarray(c["path"], dtype=float)) for c in plan["cells"] if c["reached"]]
+    return [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"] if c["reached"]]
 
 
 def sample_routes(routes: list[Route], n: int, seed: int = 0) -> list[Route]:

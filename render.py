@@ -24,7 +24,7 @@ import tyro  # noqa: E402
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
 from envs.routes import follow_route  # noqa: E402
-from eval_corrected import PASS_RADIUS, load_plan  # noqa: E402
+from eval_corrected import PASS_RADIUS, load_plan, route_waypoints  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -130,7 +130,7 @@ def main() -> None:
             raise UserError(f"cell {tuple(args.cell)} was not reached by the plan; reachable cells include "
                             + ", ".join(str(tuple(c["index"])) for c in far) + f" ({len(reached)} in all)")
     agent, meta = load_policy(args.ckpt or plan["ckpt"])
-    frames = render_route(agent, layout, np.asarray(target["path"]), camera=args.camera, seconds=args.seconds,
+    frames = render_route(agent, layout, route_waypoints(target["path"]), camera=args.camera, seconds=args.seconds,
                           width=args.width, height=args.height, fps=args.fps,
                           success_radius=float(plan.get("success_radius", 0.5)), lookahead=args.lookahead,
                           seed=args.seed)

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import Route, evaluate_routes, load_plan, sample_routes  # noqa: E402
+from eval_corrected import Route, evaluate_routes, load_plan, route_waypoints, sample_routes  # noqa: E402
 from goal_reaching import evaluate_goal_reaching  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
@@ -47,7 +47,7 @@ def main() -> None:
     layout = layout_from_dict(plan["layout"], args.plan)
     agent, meta = load_policy(args.ckpt or plan["ckpt"])
     radius = float(plan.get("success_radius", 0.5))
-    cands = [Route(tuple(c["index"]), np.asarray(c["path"])) for c in plan["cells"]
+    cands = [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"]
              if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
     routes = sample_routes(cands, args.routes)
     length = np.array([np.linalg.norm(np.diff(np.vstack([layout.start, r.waypoints]), axis=0), axis=1).sum()

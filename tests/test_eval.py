@@ -167,6 +167,19 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
 
+def test_routes_leave_out_the_start_cells_centre():
+    # the planner probes the start's edges from the reset state, so no route steers at the start
+    # cell's centre first; a route to the start cell itself keeps it as its goal
+    start, mid, end = [0.47, 0.25], [-0.47, 0.75], [-0.47, 1.25]
+    plan = {"cells": [{"index": [0, 16], "reached": True, "path": [start]},
+                      {"index": [0, 18], "reached": True, "path": [start, mid, end]},
+                      {"index": [9, 9], "reached": False, "path": []}]}
+    routes = ec.routes_from_plan(plan)
+    assert [r.cell for r in routes] == [(0, 16), (0, 18)]
+    np.testing.assert_array_equal(routes[0].waypoints, [start])
+    np.testing.assert_array_equal(routes[1].waypoints, [mid, end])
+
+
 
 class StillController:
     """Stand-in controller for `evaluate_units`: every ant gets zero actions."""

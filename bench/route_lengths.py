@@ -1,0 +1,109 @@
+"""Which routes fit in an episode: arrival against route length, and how long the first metres take.
+
+    python bench/route_lengths.py --plan results/plan_ant_trap.json --evals 2
+
+Every route of the plan is followed from the start with the evaluator's rule
+(`eval_corrected.evaluate_units` with its `RouteController`) for the task's episode length. Routes
+are binned by path length (from the start, m); per bin: routes, the fraction of episodes that
+arrived (torso within the success radius of the final cell's centre), the median arrival step and
+the mean speed of the arrived ones (path length / arrival time). `--milestone M` also reports the
+median step at which the ant first passed the route's first waypoint M or more metres along it
+(on AntTrap the first 4 m are the way out of the U). Writes bench/results/route_lengths_<env>.json.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import PASS_RADIUS, RouteController, evaluate_units, load_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write, load_policy  # noqa: E402
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_trap.json"
+    ckpt: str | None = None
+    evals: int = 2
+    bins: tuple[float, ...] = (0, 4, 8, 12, 16, 20, 30, 50, 100)
+    """bin edges of the route length (m)"""
+    milestone: float = 4.0
+    lookahead: float = 2.0
+    out: str | None = None
+    """default bench/results/route_lengths_<env>.json"""
+
+
+class TracingController(RouteController):
+    """`RouteController` that also keeps every live env's torso xy (E, T, 2) of the current batch."""
+
+    def begin(self, sims, units):
+        super().begin(sims, units)
+        self.trace = np.full((len(units), sims.max_episode_steps + 1, 2), np.nan)
+        self.t, self.dt = 0, sims.dt
+
+    def act(self, sims, a):
+        self.trace[a, self.t] = sims.xy(a)
+        self.t += 1
+        return super().act(sims, a)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"], args.plan)
+    agent, _ = load_policy(args.ckpt or plan["ckpt"])
+    radius = float(plan.get("success_radius", 0.5))
+    routes = routes_from_plan(plan)
+    legs = [np.linalg.norm(np.diff(np.vstack([layout.start, r.waypoints]), axis=0), axis=1) for r in routes]
+    length = np.array([leg.sum() for leg in legs])
+    # the milestone waypoint of each route: the first at least `milestone` m along it (None if shorter)
+    mile = [int(np.argmax(np.cumsum(leg) >= args.milestone)) if leg.sum() >= args.milestone else None for leg in legs]
+    controller = TracingController(agent, routes, PASS_RADIUS, args.lookahead)
+    targets = np.array([r.waypoints[-1] for r in routes])
+    passed = np.full((len(routes), args.evals), -1)
+    arrival = np.full((len(routes), args.evals), -1)
+    for k in range(args.evals):   # one batch of all routes per evaluation, so the traces stay aligned
+        res = evaluate_units(controller, layout, targets, 1, success_radius=radius, seed=k, batch=len(routes),
+                             progress=False)
+        arrival[:, k] = res["arrival"][:, 0]
+        for u, w in enumerate(mile):
+            if w is not None:
+                near = np.linalg.norm(controller.trace[u] - routes[u].waypoints[w], axis=1) < PASS_RADIUS
+                passed[u, k] = int(np.argmax(near)) if near.any() else -1
+    rows = []
+    for lo, hi in zip(args.bins[:-1], args.bins[1:]):
+        m = (length >= lo) & (length < hi)
+        if not m.any():
+            continue
+        a = arrival[m]
+        ok = a > 0
+        speed = (np.repeat(length[m][:, None], args.evals, 1)[ok] / (a[ok] * controller.dt)) if ok.any() else np.array([])
+        p = passed[m]
+        rows.append({"length_m": [lo, hi], "routes": int(m.sum()), "arrived": float(ok.mean()),
+                     "median_arrival_step": float(np.median(a[ok])) if ok.any() else None,
+                     "mean_speed_mps": float(speed.mean()) if speed.size else None,
+                     "median_milestone_step": float(np.median(p[p >= 0])) if (p >= 0).any() else None})
+        r = rows[-1]
+        print(f"{lo:5.0f}-{hi:3.0f} m: {r['routes']:4d} routes, arrived {r['arrived']:5.1%}, "
+              f"median arrival step {r['median_arrival_step'] or float('nan'):5.0f}, "
+              f"{r['mean_speed_mps'] or float('nan'):.2f} m/s, passed {args.milestone:g} m at step "
+              f"{r['median_milestone_step'] or float('nan'):.0f}")
+    out = {"plan": args.plan, "ckpt": args.ckpt or plan["ckpt"], "evals": args.evals, "lookahead": args.lookahead,
+           "episode_length": layout.episode_length, "milestone_m": args.milestone, "bins": rows}
+    path = ROOT / (args.out or f"bench/results/route_lengths_{layout.name}.json")
+    atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
+    print(f"-> {path.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
