@@ -167,6 +167,7 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
 
+
 def test_routes_leave_out_the_start_cells_centre():
     # the planner probes the start's edges from the reset state, so no route steers at the start
     # cell's centre first; a route to the start cell itself keeps it as its goal
@@ -178,7 +179,6 @@ def test_routes_leave_out_the_start_cells_centre():
     assert [r.cell for r in routes] == [(0, 16), (0, 18)]
     np.testing.assert_array_equal(routes[0].waypoints, [start])
     np.testing.assert_array_equal(routes[1].waypoints, [mid, end])
-
 
 
 class StillController:
