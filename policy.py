@@ -104,6 +104,38 @@ class Agent(nn.Module):
         return mean.clamp(-1.0, 1.0).numpy().astype(np.float64)
 
 
+@torch.no_grad()
+def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0) -> Agent:
+    """An Agent with wider hidden layers (same depth, each at least as wide) that computes exactly
+    `source`'s actions and values (net2net-style: the new units get fresh orthogonal incoming weights
+    and zero outgoing weights, so they change nothing until training moves those zeros).
+
+    A fine-tune started from it keeps the source's gait and has room to learn another; the narrow
+    net's action std had settled near 0.1 and no reward change moved its speed."""
+    hidden = tuple(hidden)
+    if len(hidden) != len(source.hidden) or any(h < s for h, s in zip(hidden, source.hidden)):
+        raise UserError(f"cannot widen hidden sizes {source.hidden} to {hidden}: give as many layers, each at least "
+                        "as wide")
+    torch.manual_seed(seed)
+    wide = Agent(source.obs_dim, source.act_dim, hidden)
+    for name in ("critic", "actor_mean"):
+        old_layers = [m for m in getattr(source, name) if isinstance(m, nn.Linear)]
+        new_layers = [m for m in getattr(wide, name) if isinstance(m, nn.Linear)]
+        for i, (old, new) in enumerate(zip(old_layers, new_layers)):
+            rows, cols = old.weight.shape
+            if i > 0:
+                new.weight[:, cols:] = 0.0      # the new units of the layer below feed nothing yet
+            if i == len(old_layers) - 1:
+                new.weight.zero_()              # the output layer: only the old units' weights
+                new.bias.zero_()
+            new.weight[:rows, :cols] = old.weight
+            new.bias[:rows] = old.bias
+    wide.actor_logstd.copy_(source.actor_logstd)
+    for buf in ("obs_mean", "obs_var", "obs_count"):
+        getattr(wide, buf).copy_(getattr(source, buf))
+    return wide
+
+
 def atomic_write(path: Path, write) -> None:
     """Write through `write(tmp_path)` to a temp file beside `path`, then rename over it."""
     path = Path(path)

@@ -28,7 +28,7 @@ from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.routes import RouteGoals
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
-from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy
+from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy, widen
 
 
 @dataclass
@@ -73,6 +73,8 @@ class Args:
     max_grad_norm: float = 0.5
     target_kl: float | None = None
     hidden: tuple[int, ...] = (64, 64)
+    """hidden layer sizes of both MLPs; with --init-from, sizes wider than the source's widen it
+    (policy.widen: the same function, room for more)"""
 
     # Task
     goal_radius: float = 3.0
@@ -223,9 +225,10 @@ def main() -> None:
     global_step, start_iteration, next_eval = 0, 1, 0
     if args.init_from and not args.resume:
         source, _ = load_policy(args.init_from)
-        if source.hidden != agent.hidden:
-            raise UserError(f"--init-from {args.init_from} has hidden sizes {source.hidden}, not --hidden {agent.hidden}")
-        agent.load_state_dict(source.state_dict())
+        try:    # a wider --hidden than the source's widens it without changing what it computes
+            agent.load_state_dict(widen(source, agent.hidden, seed=args.seed).state_dict())
+        except UserError as e:
+            raise UserError(f"--init-from {args.init_from}: {e}") from None
     if args.init_action_std is not None and not args.resume:
         with torch.no_grad():
             agent.actor_logstd.fill_(math.log(args.init_action_std))

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 import ppo_goal  # noqa: E402
 from envs import UserError  # noqa: E402
 from mcap_log import McapLogger, read_messages  # noqa: E402
-from policy import Agent, CheckpointError, load_policy, save_policy  # noqa: E402
+from policy import Agent, CheckpointError, load_policy, save_policy, widen  # noqa: E402
 
 # 8 envs x 16 steps per update; evaluation only on the first and the last iteration, 2 goals per distance.
 TINY = ["--num-envs", "8", "--num-steps", "16", "--eval-every", str(10**9), "--eval-goals", "2",
@@ -399,6 +399,26 @@ def test_init_action_std_sets_a_fine_tunes_starting_std(smoke_run, tmp_path, mon
     assert not np.allclose(source.actor_logstd.detach().exp().numpy(), 0.4, rtol=0.2)
     with pytest.raises(UserError, match="--init-action-std must be above 0, got -1.0"):
         train(monkeypatch, tmp_path, "--run-name", "bad", "--init-action-std", "-1")
+
+
+def test_widen_keeps_the_function_and_trains_the_new_units(smoke_run, tmp_path, monkeypatch):
+    source, _ = load_policy(smoke_run / "policy.safetensors")
+    obs = torch.randn(32, source.obs_dim) * 3
+    wide = widen(source, (96, 80))
+    assert [m.out_features for m in wide.actor_mean if isinstance(m, torch.nn.Linear)] == [96, 80, 8]
+    np.testing.assert_allclose(wide.act(obs.numpy()), source.act(obs.numpy()), atol=1e-6)
+    torch.testing.assert_close(wide.get_value(obs), source.get_value(obs), atol=1e-5, rtol=0)
+    with pytest.raises(UserError, match=r"cannot widen hidden sizes \(64, 64\) to \(32, 64\)"):
+        widen(source, (32, 64))
+    # a fine-tune with a wider --hidden starts from the widened source and moves its new units' zeros
+    train(monkeypatch, tmp_path, "--run-name", "wide", "--total-timesteps", "256", "--hidden", "96", "80",
+          "--init-from", str(smoke_run / "policy.safetensors"))
+    tuned, meta = load_policy(tmp_path / "wide" / "policy.safetensors")
+    assert meta["hidden"] == [96, 80]
+    assert tuned.actor_mean[4].weight[:, 64:].abs().max() > 0
+    with pytest.raises(UserError, match="--init-from .*: cannot widen"):
+        train(monkeypatch, tmp_path, "--run-name", "narrow", "--hidden", "32", "32",
+              "--init-from", str(smoke_run / "policy.safetensors"))
 
 
 @pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
