@@ -228,7 +228,8 @@ def main() -> None:
         try:    # a wider --hidden than the source's widens it without changing what it computes
             agent.load_state_dict(widen(source, agent.hidden, seed=args.seed).state_dict())
         except UserError as e:
-            raise UserError(f"--init-from {args.init_from}: {e}") from None
+            keep = " ".join(str(h) for h in source.hidden)
+            raise UserError(f"--init-from {args.init_from}: {e} (pass --hidden {keep} to keep the source's sizes)") from None
     if args.init_action_std is not None and not args.resume:
         with torch.no_grad():
             agent.actor_logstd.fill_(math.log(args.init_action_std))

@@ -416,7 +416,7 @@ def test_widen_keeps_the_function_and_trains_the_new_units(smoke_run, tmp_path, 
     tuned, meta = load_policy(tmp_path / "wide" / "policy.safetensors")
     assert meta["hidden"] == [96, 80]
     assert tuned.actor_mean[4].weight[:, 64:].abs().max() > 0
-    with pytest.raises(UserError, match="--init-from .*: cannot widen"):
+    with pytest.raises(UserError, match="--init-from .*: cannot widen .*pass --hidden 64 64 to keep"):
         train(monkeypatch, tmp_path, "--run-name", "narrow", "--hidden", "32", "32",
               "--init-from", str(smoke_run / "policy.safetensors"))
 
