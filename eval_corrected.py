@@ -288,6 +288,12 @@ def route_waypoints(path: list) -> np.ndarray:
     return np.asarray(path[1:] if len(path) > 1 else path, dtype=float).reshape(-1, 2)
 
 
+def route_legs(start, waypoints: np.ndarray) -> np.ndarray:
+    """Lengths (k,) in metres of a route's legs as followed: from `start` (2,) to the first of its
+    waypoints (k, 2), then from each to the next; their sum is the route's length."""
+    return np.linalg.norm(np.diff(np.vstack([start, waypoints]), axis=0), axis=1)
+
+
 def routes_from_plan(plan: dict) -> list[Route]:
     return [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"] if c["reached"]]
 

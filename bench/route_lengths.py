@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import PASS_RADIUS, RouteController, evaluate_units, load_plan, routes_from_plan  # noqa: E402
+from eval_corrected import (PASS_RADIUS, RouteController, evaluate_units, load_plan, route_legs,  # noqa: E402
+                            routes_from_plan)
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -64,7 +65,7 @@ def main() -> None:
     agent, _ = load_policy(args.ckpt or plan["ckpt"])
     radius = float(plan.get("success_radius", 0.5))
     routes = routes_from_plan(plan)
-    legs = [np.linalg.norm(np.diff(np.vstack([layout.start, r.waypoints]), axis=0), axis=1) for r in routes]
+    legs = [route_legs(layout.start, r.waypoints) for r in routes]
     length = np.array([leg.sum() for leg in legs])
     # the milestone waypoint of each route: the first at least `milestone` m along it (None if shorter)
     mile = [int(np.argmax(np.cumsum(leg) >= args.milestone)) if leg.sum() >= args.milestone else None for leg in legs]
@@ -102,7 +103,7 @@ def main() -> None:
            "episode_length": layout.episode_length, "milestone_m": args.milestone, "bins": rows}
     path = ROOT / (args.out or f"bench/results/route_lengths_{layout.name}.json")
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
-    print(f"-> {path.relative_to(ROOT)}")
+    print(f"-> {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import Route, evaluate_routes, load_plan, route_waypoints, sample_routes  # noqa: E402
+from eval_corrected import Route, evaluate_routes, load_plan, route_legs, route_waypoints, sample_routes  # noqa: E402
 from goal_reaching import evaluate_goal_reaching  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
@@ -50,8 +50,7 @@ def main() -> None:
     cands = [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"]
              if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
     routes = sample_routes(cands, args.routes)
-    length = np.array([np.linalg.norm(np.diff(np.vstack([layout.start, r.waypoints]), axis=0), axis=1).sum()
-                       for r in routes])
+    length = np.array([route_legs(layout.start, r.waypoints).sum() for r in routes])
     straight = evaluate_goal_reaching(agent, layout, [args.straight], 100, success_radius=radius,
                                       max_steps=200)[f"{args.straight:g}"]
     out = {"plan": args.plan, "ckpt": args.ckpt or plan["ckpt"], "routes": len(routes),
