@@ -319,6 +319,27 @@ def load_plan(path: str) -> dict:
     return plan
 
 
+@dataclass
+class OpenedPlan:
+    """A plan with what following its routes needs: its layout, the policy and the success radius (m)."""
+    plan: dict
+    layout: Layout
+    agent: torch.nn.Module
+    ckpt: str
+    success_radius: float
+
+
+def open_plan(path: str, ckpt: str | None = None) -> OpenedPlan:
+    """Load the plan at `path`, its layout and the policy `ckpt` (default: the plan's checkpoint). The
+    success radius is the plan's, else the checkpoint's training radius, else the layout's."""
+    plan = load_plan(path)
+    layout = layout_from_dict(plan["layout"], f"plan {path}")
+    ckpt = ckpt or plan["ckpt"]
+    agent, meta = load_policy(ckpt)
+    radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
+    return OpenedPlan(plan, layout, agent, str(ckpt), radius)
+
+
 def write_table(metrics_json: dict, path: Path) -> None:
     """The paper's table layout: this project's rows beside the paper's (Brax) rows."""
     cols = ("ant_trap", "ant_maze")
@@ -388,16 +409,13 @@ def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, t
 
 def plan_units(args: Args):
     """(method, layout, controller, cells, targets, source) of a dijkstra_planner.py plan."""
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
-    ckpt = args.ckpt or plan["ckpt"]
-    agent, meta = load_policy(ckpt)
-    success_radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
-    routes = routes_from_plan(plan)
+    p = open_plan(args.plan, args.ckpt)
+    routes = routes_from_plan(p.plan)
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    controller = RouteController(agent, routes, args.pass_radius, args.lookahead, args.route_actions, args.hold_radius)
-    return (METHOD, layout, controller, [r.cell for r in routes], targets, success_radius,
-            {"plan": args.plan, "ckpt": ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
+    controller = RouteController(p.agent, routes, args.pass_radius, args.lookahead, args.route_actions,
+                                 args.hold_radius)
+    return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
+            {"plan": args.plan, "ckpt": p.ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
              "route_actions": args.route_actions, "hold_radius": args.hold_radius})
 
 

@@ -22,10 +22,9 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
 from envs.routes import follow_route  # noqa: E402
-from eval_corrected import PASS_RADIUS, load_plan, route_waypoints  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+from eval_corrected import PASS_RADIUS, open_plan, route_waypoints  # noqa: E402
+from policy import atomic_write  # noqa: E402
 
 
 @dataclass
@@ -118,9 +117,9 @@ def save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
-    reached = [c for c in plan["cells"] if c["reached"]]
+    opened = open_plan(args.plan, args.ckpt)
+    layout = opened.layout
+    reached = [c for c in opened.plan["cells"] if c["reached"]]
     if args.cell is None:
         target = max(reached, key=lambda c: c["dist"])
     else:
@@ -129,10 +128,9 @@ def main() -> None:
             far = sorted(reached, key=lambda c: -c["dist"])[:10]
             raise UserError(f"cell {tuple(args.cell)} was not reached by the plan; reachable cells include "
                             + ", ".join(str(tuple(c["index"])) for c in far) + f" ({len(reached)} in all)")
-    agent, meta = load_policy(args.ckpt or plan["ckpt"])
-    frames = render_route(agent, layout, route_waypoints(target["path"]), camera=args.camera, seconds=args.seconds,
+    frames = render_route(opened.agent, layout, route_waypoints(target["path"]), camera=args.camera, seconds=args.seconds,
                           width=args.width, height=args.height, fps=args.fps,
-                          success_radius=float(plan.get("success_radius", 0.5)), lookahead=args.lookahead,
+                          success_radius=opened.success_radius, lookahead=args.lookahead,
                           seed=args.seed)
     out = Path(args.out or f"results/video_{layout.name}.gif")
     save_gif(frames, out, args.fps)

@@ -19,9 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.bench_planner import ceilings  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import evaluate_routes, load_plan, routes_from_plan  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+from eval_corrected import evaluate_routes, open_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write  # noqa: E402
 
 
 def main() -> None:
@@ -32,13 +31,13 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=3.0)
     a = ap.parse_args()
     torch.set_num_threads(1)
-    plan = load_plan(a.plan)
-    layout = layout_from_dict(plan["layout"])
-    agent, _ = load_policy(ROOT / plan["ckpt"])
-    routes = routes_from_plan(plan)[: a.routes]
+    opened = open_plan(a.plan)
+    layout = opened.layout
+    routes = routes_from_plan(opened.plan)[: a.routes]
     ceil = ceilings(layout, a.seconds)
     t0 = time.perf_counter()
-    res = evaluate_routes(agent, layout, routes, a.evals, success_radius=plan["success_radius"], progress=False)
+    res = evaluate_routes(opened.agent, layout, routes, a.evals, success_radius=opened.success_radius,
+                          progress=False)
     wall = time.perf_counter() - t0
     episodes = len(routes) * a.evals
     rate = res["env_steps"] / wall

@@ -31,8 +31,8 @@ sys.path.insert(0, str(ROOT))
 from envs import run_cli  # noqa: E402
 from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import corrected_metrics, evaluate_routes, filled_cells, load_plan, routes_from_plan  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+from eval_corrected import corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write  # noqa: E402
 
 
 @dataclass
@@ -75,12 +75,11 @@ def classify(cell_routes: dict, res: dict, filled: np.ndarray, reachable: np.nda
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"])
-    world = layout_from_dict({**plan["layout"], "walls": [], "boxes": []}) if args.no_walls else layout
-    agent, _ = load_policy(args.ckpt or plan["ckpt"])
-    routes = routes_from_plan(plan)
-    res = evaluate_routes(agent, world, routes, args.num_evals, success_radius=0.3, seed=args.seed,
+    opened = open_plan(args.plan, args.ckpt)
+    layout = opened.layout
+    world = layout_from_dict({**opened.plan["layout"], "walls": [], "boxes": []}) if args.no_walls else layout
+    routes = routes_from_plan(opened.plan)
+    res = evaluate_routes(opened.agent, world, routes, args.num_evals, success_radius=opened.success_radius, seed=args.seed,
                           lookahead=args.lookahead, pass_radius=args.pass_radius, route_actions=args.route_actions)
     cells = [r.cell for r in routes]
     metrics, archive, _ = corrected_metrics(layout, cells, res)

@@ -24,9 +24,7 @@ sys.path.insert(0, str(ROOT))
 
 from envs import run_cli  # noqa: E402
 from envs.ground_truth import wall_clearance  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
-from policy import load_policy  # noqa: E402
+from eval_corrected import evaluate_routes, open_plan, routes_from_plan, sample_routes  # noqa: E402
 
 
 @dataclass
@@ -43,11 +41,10 @@ class Args:
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"])
-    agent, _ = load_policy(args.ckpt)
-    chosen = sample_routes(routes_from_plan(plan), args.routes)
-    res = evaluate_routes(agent, layout, chosen, 1, success_radius=0.3, shared_noise=not args.independent,
+    opened = open_plan(args.plan, args.ckpt)
+    layout = opened.layout
+    chosen = sample_routes(routes_from_plan(opened.plan), args.routes)
+    res = evaluate_routes(opened.agent, layout, chosen, 1, success_radius=opened.success_radius, shared_noise=not args.independent,
                           progress=False)
     ends = Counter()
     for r, end in zip(chosen, res["final_xy"][:, 0]):

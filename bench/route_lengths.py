@@ -24,10 +24,9 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import (PASS_RADIUS, RouteController, evaluate_units, load_plan, route_legs,  # noqa: E402
+from eval_corrected import (PASS_RADIUS, RouteController, evaluate_units, open_plan, route_legs,  # noqa: E402
                             routes_from_plan)
-from policy import atomic_write, load_policy  # noqa: E402
+from policy import atomic_write  # noqa: E402
 
 
 @dataclass
@@ -60,11 +59,9 @@ class TracingController(RouteController):
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"], args.plan)
-    agent, _ = load_policy(args.ckpt or plan["ckpt"])
-    radius = float(plan.get("success_radius", 0.5))
-    routes = routes_from_plan(plan)
+    opened = open_plan(args.plan, args.ckpt)
+    layout, agent, radius = opened.layout, opened.agent, opened.success_radius
+    routes = routes_from_plan(opened.plan)
     legs = [route_legs(layout.start, r.waypoints) for r in routes]
     length = np.array([leg.sum() for leg in legs])
     # the milestone waypoint of each route: the first at least `milestone` m along it (None if shorter)
@@ -99,7 +96,7 @@ def main() -> None:
               f"median arrival step {r['median_arrival_step'] or float('nan'):5.0f}, "
               f"{r['mean_speed_mps'] or float('nan'):.2f} m/s, passed {args.milestone:g} m at step "
               f"{r['median_milestone_step'] or float('nan'):.0f}")
-    out = {"plan": args.plan, "ckpt": args.ckpt or plan["ckpt"], "evals": args.evals, "lookahead": args.lookahead,
+    out = {"plan": args.plan, "ckpt": opened.ckpt, "evals": args.evals, "lookahead": args.lookahead,
            "episode_length": layout.episode_length, "milestone_m": args.milestone, "bins": rows}
     path = ROOT / (args.out or f"bench/results/route_lengths_{layout.name}.json")
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))

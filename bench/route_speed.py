@@ -21,10 +21,9 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import Route, evaluate_routes, load_plan, route_legs, route_waypoints, sample_routes  # noqa: E402
+from eval_corrected import Route, evaluate_routes, open_plan, route_legs, route_waypoints, sample_routes  # noqa: E402
 from goal_reaching import evaluate_goal_reaching  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+from policy import atomic_write  # noqa: E402
 
 
 @dataclass
@@ -43,17 +42,15 @@ class Args:
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    plan = load_plan(args.plan)
-    layout = layout_from_dict(plan["layout"], args.plan)
-    agent, meta = load_policy(args.ckpt or plan["ckpt"])
-    radius = float(plan.get("success_radius", 0.5))
-    cands = [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"]
+    opened = open_plan(args.plan, args.ckpt)
+    layout, agent, radius = opened.layout, opened.agent, opened.success_radius
+    cands = [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in opened.plan["cells"]
              if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
     routes = sample_routes(cands, args.routes)
     length = np.array([route_legs(layout.start, r.waypoints).sum() for r in routes])
     straight = evaluate_goal_reaching(agent, layout, [args.straight], 100, success_radius=radius,
                                       max_steps=200)[f"{args.straight:g}"]
-    out = {"plan": args.plan, "ckpt": args.ckpt or plan["ckpt"], "routes": len(routes),
+    out = {"plan": args.plan, "ckpt": opened.ckpt, "routes": len(routes),
            "mean_route_length_m": float(length.mean()), "straight_line": straight, "lookahead": {}}
     for la in args.lookahead:
         res = evaluate_routes(agent, layout, routes, args.evals, success_radius=radius, lookahead=la, progress=False)

@@ -30,7 +30,7 @@ def test_render_unreached_cell_lists_reachable(tmp_path):
     import json
     import subprocess
     import sys
-    plan = {"env": "tiny", "layout": load_layout("ant_trap").to_dict(), "ckpt": "x", "cells": [
+    plan = {"env": "tiny", "layout": load_layout("ant_trap").to_dict(), "ckpt": "results/policy.safetensors", "cells": [
         {"index": [0, 16], "center": [0.47, 0.25], "reached": True, "dist": 0.0, "parent": None,
          "path": [[0.47, 0.25]]},
         {"index": [3, 3], "center": [3.3, -6.2], "reached": False, "dist": None, "parent": None, "path": []}]}
