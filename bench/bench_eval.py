@@ -3,14 +3,14 @@
     python bench/bench_eval.py [--routes 200 --evals 2]
 
 Routes are taken from results/plan_ant_trap.json; the ceiling is measured in the same run
-(`AntGoalVectorEnv`, 256 envs, 2 threads, random actions). Writes bench/results/bench_eval.json.
+(`AntGoalVectorEnv`, 256 envs, 2 threads, random actions), just before and just after the
+evaluation, and the fraction is taken of their mean (`bench_planner.between_ceilings`). Writes bench/results/bench_eval.json.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -18,7 +18,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.bench_planner import ceilings  # noqa: E402
+from bench.bench_planner import between_ceilings  # noqa: E402
 from eval_corrected import evaluate_routes, open_plan, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -34,11 +34,8 @@ def main() -> None:
     opened = open_plan(a.plan)
     layout = opened.layout
     routes = routes_from_plan(opened.plan)[: a.routes]
-    ceil = ceilings(layout, a.seconds)
-    t0 = time.perf_counter()
-    res = evaluate_routes(opened.agent, layout, routes, a.evals, success_radius=opened.success_radius,
-                          progress=False)
-    wall = time.perf_counter() - t0
+    res, wall, ceil = between_ceilings(layout, a.seconds, lambda: evaluate_routes(
+        opened.agent, layout, routes, a.evals, success_radius=opened.success_radius, progress=False))
     episodes = len(routes) * a.evals
     rate = res["env_steps"] / wall
     out = {"layout": layout.name, "episodes": episodes, "wall_s": wall, "episodes_per_s": episodes / wall,

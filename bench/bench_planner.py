@@ -2,8 +2,9 @@
 
     python bench/bench_planner.py [--layouts ant_trap ant_maze]
 
-In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
-bench_env.py), then a full plan with the shipped policy in each of `--modes` (async, the default,
+In one run per layout: a full plan with the shipped policy in each of `--modes`, each between two
+measurements of the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
+bench_env.py; the fraction is of their mean) (async, the default,
 and frontier, which waits for each round's probes; add `exact` to compare every mode's distances
 with one-node-at-a-time Dijkstra), with the planner's default settings (`--plain`: one trial per
 probe, edge cost = length, no contact cost). Writes bench/results/bench_planner.json (`_plain.json`).
@@ -35,6 +36,21 @@ def ceilings(layout, seconds: float) -> dict:
             "vector_env_2threads": timed(*native_stepper(layout, rng, 256, 2), seconds)[0]}
 
 
+def between_ceilings(layout, seconds: float, run):
+    """Time `run()` between two ceiling measurements, just before and just after it: on a shared
+    machine the ceiling alone moved by 20% between runs a minute apart. Returns run's result, its
+    wall time (s) and the ceilings: the mean of both (the fractions' denominator) and the 2-thread
+    ceiling before and after."""
+    before = ceilings(layout, seconds)
+    t0 = time.perf_counter()
+    result = run()
+    wall = time.perf_counter() - t0
+    after = ceilings(layout, seconds)
+    ceil = {k: (before[k] + after[k]) / 2 for k in before}
+    ceil.update(ceiling_before=before["vector_env_2threads"], ceiling_after=after["vector_env_2threads"])
+    return result, wall, ceil
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layouts", nargs="+", default=["ant_trap", "ant_maze"])
@@ -58,13 +74,10 @@ def main() -> None:
         sims.seed([0])
         sims.reset()
         for mode in a.modes:
-            ceil = ceilings(layout, a.seconds)      # next to each plan: the machine's load drifts
             runner = dp.ProbeRunner.from_args(agent, layout, cfg)
-            t0 = time.perf_counter()
-            res = dp.plan(layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
-                          edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt,
-                          progress=False)
-            wall = time.perf_counter() - t0
+            res, wall, ceil = between_ceilings(layout, a.seconds, lambda: dp.plan(
+                layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
+                edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt, progress=False))
             runner.close()
             rate = runner.env_steps / wall
             dists[mode] = dp.archive_view(res, layout)[0]
