@@ -20,6 +20,7 @@ episodes, seeds, objective, descriptor and archive code.
 from __future__ import annotations
 
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -84,7 +85,9 @@ class Args:
     figures: str = "results"
     """folder for the heatmaps"""
     lookahead: float = 2.0
-    """steer toward the farthest waypoint within this distance (m) that cuts no corner"""
+    """steer toward the farthest waypoint within this distance (m) that cuts no corner. Keep it within
+    the policy's training goal radius (3 m): the shipped policy walks fastest toward goals 1.5-2 m
+    away and stands still before goals 4 m away (bench/carrot_speed.py)"""
     pass_radius: float = PASS_RADIUS
     """an intermediate waypoint counts as passed within this distance (m); the plan's success
     radius (0.3) with lookahead 0.3 is the plain rule"""
@@ -327,6 +330,8 @@ class OpenedPlan:
     agent: torch.nn.Module
     ckpt: str
     success_radius: float
+    meta: dict
+    """the checkpoint's metadata (`policy.load_policy`)"""
 
 
 def open_plan(path: str, ckpt: str | None = None) -> OpenedPlan:
@@ -337,7 +342,7 @@ def open_plan(path: str, ckpt: str | None = None) -> OpenedPlan:
     ckpt = ckpt or plan["ckpt"]
     agent, meta = load_policy(ckpt)
     radius = float(plan.get("success_radius", meta.get("success_radius", layout.success_radius)))
-    return OpenedPlan(plan, layout, agent, str(ckpt), radius)
+    return OpenedPlan(plan, layout, agent, str(ckpt), radius, meta)
 
 
 def write_table(metrics_json: dict, path: Path) -> None:
@@ -410,6 +415,10 @@ def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, t
 def plan_units(args: Args):
     """(method, layout, controller, cells, targets, source) of a dijkstra_planner.py plan."""
     p = open_plan(args.plan, args.ckpt)
+    trained = float(p.meta.get("goal_radius", np.inf))
+    if args.lookahead > trained:
+        print(f"warning: --lookahead {args.lookahead:g} m is beyond the policy's training goal radius ({trained:g} m): "
+              "it has never seen goals that far and slows down toward them (bench/carrot_speed.py)", file=sys.stderr)
     routes = routes_from_plan(p.plan)
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(p.agent, routes, args.pass_radius, args.lookahead, args.route_actions,

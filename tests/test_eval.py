@@ -131,6 +131,15 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
         assert key in row
     assert 0 < row["coverage"] <= 1 and row["num_evals"] == 1
     assert (tmp_path / "m.md").exists() and (tmp_path / "corrected_archive_ant_trap.png").exists()
+    assert "training goal radius" not in r.stderr
+
+
+def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tmp_path):
+    d, _ = tiny_plan
+    r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--lookahead", "4",
+             "--out", str(tmp_path / "m.json"), "--figures", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    assert "--lookahead 4 m is beyond the policy's training goal radius (3 m)" in r.stderr
 
 
 @pytest.mark.parametrize("make_args, message", [
