@@ -2,11 +2,11 @@
 
     python bench/bench_planner.py [--layouts ant_trap ant_maze]
 
-In one run per layout: a full plan with the shipped policy in each of `--modes`, each between two
-measurements of the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
-bench_env.py; the fraction is of their mean) (async, the default,
-and frontier, which waits for each round's probes; add `exact` to compare every mode's distances
-with one-node-at-a-time Dijkstra), with the planner's default settings (`--plain`: one trial per
+In one run per layout: a full plan with the shipped policy in each of `--modes` (async, the
+default, and frontier, which waits for each round's probes; add `exact` to compare every mode's
+distances with one-node-at-a-time Dijkstra), each timed between two measurements of the 2-thread
+ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from bench_env.py; the fraction is of their
+mean), with the planner's default settings (`--plain`: one trial per
 probe, edge cost = length, no contact cost). Writes bench/results/bench_planner.json (`_plain.json`).
 """
 from __future__ import annotations

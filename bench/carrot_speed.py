@@ -42,10 +42,10 @@ class Args:
     out: str = "bench/results/carrot_speed.json"
 
 
-def carrot_run(agent, distance: float, ants: int, steps: int, seed: int) -> np.ndarray:
-    """Progress (steps, ants) in m along each ant's heading with the goal kept `distance` m ahead;
-    NaN from the step an ant falls."""
-    sims = AntGoalSims(load_layout("ant_open"), ants, success_radius=0.3, max_episode_steps=steps + 1)
+def carrot_run(agent, distance: float, ants: int, steps: int, seed: int) -> tuple[np.ndarray, float]:
+    """Progress (steps, ants) in m along each ant's heading with the goal kept `distance` m ahead,
+    NaN from the step an ant falls; and the control step (s)."""
+    sims = AntGoalSims(load_layout("ant_open"), ants, success_radius=0.3, max_episode_steps=steps + 1, nthread=2)
     try:
         sims.seed(np.arange(ants) + seed * ants)
         sims.reset()
@@ -64,7 +64,7 @@ def carrot_run(agent, distance: float, ants: int, steps: int, seed: int) -> np.n
             progress[t, alive] = ((sims.xy() - origin) * heading).sum(1)[alive]
     finally:
         sims.close()
-    return progress
+    return progress, sims.dt
 
 
 def main() -> None:
@@ -76,9 +76,9 @@ def main() -> None:
         agent, _ = load_policy(ckpt)
         rows = {}
         for d in args.distances:
-            p = carrot_run(agent, d, args.ants, args.steps, args.seed)
+            p, dt = carrot_run(agent, d, args.ants, args.steps, args.seed)
             up = ~np.isnan(p[-1])
-            cruise = (p[-1, up] - p[half - 1, up]) / ((args.steps - half) * 0.05)
+            cruise = (p[-1, up] - p[half - 1, up]) / ((args.steps - half) * dt)
             passed = np.array([np.argmax(col > args.milestone) + 1 if (col > args.milestone).any() else -1
                                for col in p.T])
             rows[f"{d:g}"] = {"cruise_speed_mps": float(np.median(cruise)) if up.any() else None,
