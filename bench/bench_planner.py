@@ -38,7 +38,7 @@ def ceilings(layout, seconds: float) -> dict:
 
 def between_ceilings(layout, seconds: float, run):
     """Time `run()` between two ceiling measurements, just before and just after it: on a shared
-    machine the ceiling alone moved by 20% between runs a minute apart. Returns run's result, its
+    machine the ceiling alone moved by up to a third between the two (BENCHMARKS.md). Returns run's result, its
     wall time (s) and the ceilings: the mean of both (the fractions' denominator) and the 2-thread
     ceiling before and after."""
     before = ceilings(layout, seconds)
