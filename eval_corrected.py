@@ -34,7 +34,7 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
-from envs.routes import follow_route
+from envs.routes import follow_route, preview_points
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
@@ -131,10 +131,13 @@ class RouteController:
         self.wp_i = np.zeros(len(units), dtype=int)
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
-        self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], sims.xy(a),
+        xy = sims.xy(a)
+        self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy,
                                             self.pass_radius, self.lookahead)
         sims.set_goal(self.wps[a, goal_i], a)
         obs = sims.observe(a)
+        if self.agent.preview:
+            obs = np.concatenate([obs, preview_points(self.wps[a], goal_i, self.last[a]) - xy], axis=1)
         if self.route_actions == "mean":
             return self.agent.act(obs)
         noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
@@ -262,6 +265,9 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     stats = archive.stats
     reachable, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
     filled = filled_cells(layout, archive)
+    # The DEM of the cells the ant gets to: in at least half of their episodes it was within the
+    # success radius of the target at some step (on AntTrap the rest are mostly routes too long for 250 steps).
+    arrived = (res["arrival"] >= 0).mean(axis=1) >= 0.5 if "arrival" in res else np.zeros(len(cells), dtype=bool)
     metrics = {
         "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
         "coverage": float(stats.coverage),
@@ -269,6 +275,9 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         "dem": float(err.mean()) if len(err) else None,
         "filled_cells": int(stats.num_elites),
         "evaluated_cells": len(cells),
+        "arrival_rate": float((res["arrival"] >= 0).mean()) if "arrival" in res and len(cells) else None,
+        "arrived_cells": int(arrived.sum()),
+        "dem_arrived_cells": float(err[arrived].mean()) if arrived.any() else None,
         "fall_rate": float(res["fell"].mean()) if len(cells) else 0.0,
         "flip_rate": float(res["flipped"].mean()) if len(cells) else 0.0,
         # judged against the geometry (the planner never saw it): filled cells among the reachable ones
@@ -376,7 +385,9 @@ def write_table(metrics_json: dict, path: Path) -> None:
                       else f"plan `{m['plan']}`, checkpoint `{m['ckpt']}`")
             notes.append(f"- {env}, {method}: {m['num_evals']} evaluations per cell ({m['aggregate']}), "
                          f"{m['evaluated_cells']} cells evaluated, episode length {m['episode_length']}, "
-                         f"{source}, {m['wall_time_s']:.0f} s.")
+                         f"{source}, {m['wall_time_s']:.0f} s."
+                         + (f" Reached in at least half of their episodes: {m['arrived_cells']} cells, DEM over "
+                            f"them {m['dem_arrived_cells']:.2f}." if m.get("dem_arrived_cells") is not None else ""))
     text = ("# Corrected QD metrics\n\nQD-score = sum over filled cells of (objective + reward_offset x episode "
             "length); coverage = filled / all cells; best on the same offset scale; DEM = mean distance (m) "
             "between the final xy and the target cell's centre. Written by `eval_corrected.py`.\n\n"

@@ -25,6 +25,9 @@ from envs import ACT_DIM, OBS_DIM, UserError
 
 CHECKPOINT_FORMAT = 1
 OBS_CLIP = 10.0
+# A route-preview policy (ppo_goal.py --route-preview) takes the env's observation followed by
+# PREVIEW_DIM more inputs: the route's point after the goal, relative to the torso (m).
+PREVIEW_DIM = 2
 
 
 class CheckpointError(UserError):
@@ -50,6 +53,10 @@ class Agent(nn.Module):
 
     Observations (B, obs_dim) are normalised inside the module with running statistics
     (`obs_mean`, `obs_var`, clipped to +-10) that are buffers, so they are saved with the weights.
+
+    With obs_dim = OBS_DIM + PREVIEW_DIM (`preview`) the last two inputs are the route's next point
+    after the goal (`envs.routes.preview_points`); given the env's OBS_DIM columns alone, the goal is
+    taken as the route's end (preview = goal), which is what a single goal is.
     """
 
     def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (64, 64)):
@@ -61,6 +68,10 @@ class Agent(nn.Module):
         self.register_buffer("obs_mean", torch.zeros(obs_dim, dtype=torch.float64))
         self.register_buffer("obs_var", torch.ones(obs_dim, dtype=torch.float64))
         self.register_buffer("obs_count", torch.tensor(1e-4, dtype=torch.float64))
+
+    @property
+    def preview(self) -> bool:
+        return self.obs_dim == OBS_DIM + PREVIEW_DIM
 
     @torch.no_grad()
     def update_obs_stats(self, obs: torch.Tensor) -> None:
@@ -74,6 +85,8 @@ class Agent(nn.Module):
         self.obs_count.copy_(tot)
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.preview and obs.shape[-1] == OBS_DIM:
+            obs = torch.cat([obs, obs[..., :PREVIEW_DIM]], dim=-1)
         x = (obs.to(torch.float64) - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
         return x.clamp(-OBS_CLIP, OBS_CLIP).to(torch.float32)
 
@@ -105,19 +118,24 @@ class Agent(nn.Module):
 
 
 @torch.no_grad()
-def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0) -> Agent:
+def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0, preview: bool | None = None) -> Agent:
     """An Agent with wider hidden layers (same depth, each at least as wide) that computes exactly
     `source`'s actions and values (net2net-style: the new units get fresh orthogonal incoming weights
     and zero outgoing weights, so they change nothing until training moves those zeros).
 
     A fine-tune started from it keeps the source's gait and has room to learn another; the narrow
-    net's action std had settled near 0.1 and no reward change moved its speed."""
+    net's action std had settled near 0.1 and no reward change moved its speed. `preview=True` on
+    a source without the route preview adds its inputs the same way: zero weights into the old
+    units, and the goal's observation statistics for them (the preview is a point like the goal)."""
     hidden = tuple(hidden)
+    preview = source.preview if preview is None else preview
+    if source.preview and not preview:
+        raise UserError("cannot drop the route preview of a policy trained with it")
     if len(hidden) != len(source.hidden) or any(h < s for h, s in zip(hidden, source.hidden)):
         raise UserError(f"cannot widen hidden sizes {source.hidden} to {hidden}: give as many layers, each at least "
                         "as wide")
     torch.manual_seed(seed)
-    wide = Agent(source.obs_dim, source.act_dim, hidden)
+    wide = Agent(OBS_DIM + PREVIEW_DIM if preview else source.obs_dim, source.act_dim, hidden)
     for name in ("critic", "actor_mean"):
         old_layers = [m for m in getattr(source, name) if isinstance(m, nn.Linear)]
         new_layers = [m for m in getattr(wide, name) if isinstance(m, nn.Linear)]
@@ -125,14 +143,19 @@ def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0) -> Agent:
             rows, cols = old.weight.shape
             if i > 0:
                 new.weight[:, cols:] = 0.0      # the new units of the layer below feed nothing yet
+            else:
+                new.weight[:rows, cols:] = 0.0  # new inputs (the preview) do not reach the old units yet
             if i == len(old_layers) - 1:
                 new.weight.zero_()              # the output layer: only the old units' weights
                 new.bias.zero_()
             new.weight[:rows, :cols] = old.weight
             new.bias[:rows] = old.bias
     wide.actor_logstd.copy_(source.actor_logstd)
-    for buf in ("obs_mean", "obs_var", "obs_count"):
-        getattr(wide, buf).copy_(getattr(source, buf))
+    n = source.obs_dim
+    wide.obs_count.copy_(source.obs_count)
+    for buf in ("obs_mean", "obs_var"):
+        getattr(wide, buf)[:n] = getattr(source, buf)
+        getattr(wide, buf)[n:] = getattr(source, buf)[:wide.obs_dim - n]
     return wide
 
 
@@ -197,12 +220,13 @@ def _load(path: str | Path) -> tuple[dict, dict]:
     return tensors, meta
 
 
-def load_policy(path: str | Path, obs_dim: int = OBS_DIM) -> tuple[Agent, dict]:
+def load_policy(path: str | Path) -> tuple[Agent, dict]:
     """Rebuild the Agent of a checkpoint. Refuses missing, corrupt, pickled or mismatched files."""
     tensors, meta = _load(path)
-    if meta.get("obs_dim") != obs_dim or meta.get("act_dim") != ACT_DIM:
+    if meta.get("obs_dim") not in (OBS_DIM, OBS_DIM + PREVIEW_DIM) or meta.get("act_dim") != ACT_DIM:
         raise CheckpointError(f"checkpoint '{path}' is for observations of size {meta.get('obs_dim')} and "
-                              f"actions of size {meta.get('act_dim')}; this env has {obs_dim} and {ACT_DIM}")
+                              f"actions of size {meta.get('act_dim')}; this env has {OBS_DIM} (or "
+                              f"{OBS_DIM + PREVIEW_DIM} with the route preview) and {ACT_DIM}")
     agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]))
     try:
         agent.load_state_dict(tensors)

@@ -106,6 +106,10 @@ class Args:
     route_hold_steps: int = 0
     """with --route-goals, hold a route's final cell this many steps before the next route starts
     (the evaluation holds it to the end of the episode)"""
+    route_preview: bool = False
+    """with --route-goals, the policy also sees the route's point after its goal (envs/routes.py,
+    `preview_points`), so it can tell a corner from the route's end; --init-from a policy without
+    it adds the inputs with zero weights (policy.widen)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -188,6 +192,8 @@ def main() -> None:
             raise UserError(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
     if args.init_action_std is not None and not args.init_action_std > 0:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
+    if args.route_preview and not args.route_goals:
+        raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:
         raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
     batch_size = args.num_envs * args.num_steps
@@ -218,15 +224,18 @@ def main() -> None:
                             reward_config=args.reward, flip_terminates=args.terminate_on_flip,
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
-        envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed)
-    agent = Agent(hidden=args.hidden)
+        envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
+                          preview=args.route_preview)
+    agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
     global_step, start_iteration, next_eval = 0, 1, 0
     if args.init_from and not args.resume:
         source, _ = load_policy(args.init_from)
+        if source.preview and not agent.preview:
+            raise UserError(f"--init-from {args.init_from} was trained with --route-preview: pass it (and --route-goals) again")
         try:    # a wider --hidden than the source's widens it without changing what it computes
-            agent.load_state_dict(widen(source, agent.hidden, seed=args.seed).state_dict())
+            agent.load_state_dict(widen(source, agent.hidden, seed=args.seed, preview=agent.preview).state_dict())
         except UserError as e:
             keep = " ".join(str(h) for h in source.hidden)
             raise UserError(f"--init-from {args.init_from}: {e} (pass --hidden {keep} to keep the source's sizes)") from None

@@ -22,8 +22,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
-from envs.routes import follow_route  # noqa: E402
-from eval_corrected import PASS_RADIUS, open_plan, route_waypoints  # noqa: E402
+from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_waypoints  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 
@@ -85,14 +84,12 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
         cam.distance, cam.elevation, cam.azimuth = 6.0, -35.0, 90.0
     steps = min(layout.episode_length, int(seconds / sims.dt))
     every = max(1, round(1.0 / (fps * sims.dt)))
-    wps = waypoints[None]
-    wp_i, last = np.zeros(1, dtype=int), np.array([len(waypoints) - 1])
+    controller = RouteController(agent, [Route((0, 0), waypoints)], pass_radius, lookahead)   # the evaluator's
+    controller.begin(sims, np.zeros(1, dtype=int))
     frames = []
     try:
         for t in range(steps):
-            wp_i, goal_i = follow_route(wps, wp_i, last, sims.xy(), pass_radius, lookahead)
-            sims.set_goal(wps[0, goal_i[0]])
-            _, _, term, _, _ = sims.step(agent.act(sims.observe()))
+            _, _, term, _, _ = sims.step(controller.act(sims, np.zeros(1, dtype=int)))
             if t % every == 0:
                 renderer.update_scene(sims.datas[0], camera=cam)
                 for w in waypoints[:-1]:

@@ -13,9 +13,13 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from gymnasium import spaces
+from gymnasium.vector.utils import batch_space
 
 from envs.errors import UserError
 from envs.ground_truth import cell_graph
+
+PREVIEW_AHEAD = 1.0   # m: the preview is the first waypoint at least this far past the goal
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
@@ -61,6 +65,19 @@ def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.nda
     return wp_i, goal
 
 
+def preview_points(wps: np.ndarray, goal_i: np.ndarray, last: np.ndarray, ahead: float = PREVIEW_AHEAD) -> np.ndarray:
+    """The route's point after the goal (E, 2), m: the first waypoint past `goal_i` at least `ahead`
+    m from it, else the final one; the goal itself once it is the final waypoint.
+
+    A policy that sees it (`ppo_goal.py --route-preview`) can tell a corner it should round at speed
+    from the end of the route, where it has to stop; without it both are the same nearing goal."""
+    rows = np.arange(len(goal_i))
+    goal = wps[rows, goal_i]
+    k = np.arange(wps.shape[1])[None, :]
+    far = ((np.linalg.norm(wps - goal[:, None, :], axis=2) >= ahead) & (k > goal_i[:, None]) & (k <= last[:, None]))
+    return wps[rows, np.where(far.any(1), far.argmax(1), last)]
+
+
 class RouteGoals:
     """A training vector env (`AntGoalVectorEnv`, built without goal resampling) whose goals follow
     routes; the same reset/step interface and spaces.
@@ -72,17 +89,24 @@ class RouteGoals:
     final cell to the end of the episode, and an ant that never trained to stand still beside a
     wall turns over there. After every step the goals are moved on by `follow_route` and the
     observations recomputed, so that reward (computed inside the step, toward the goal of that
-    step) and observation stay consistent.
+    step) and observation stay consistent. With `preview` the observations (n, 31) end with the
+    route's point after the goal relative to the torso (`preview_points`); an episode's last
+    observation, whose route has already been replaced, shows its goal there (a route's end).
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
-                 hold_steps: int = 0, seed: int = 0):
+                 hold_steps: int = 0, seed: int = 0, preview: bool = False):
         if vec.sims.resample_goal_on_success:
             raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
         self.vec, self.sims = vec, vec.sims
         self.num_envs = vec.num_envs
         self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
         self.observation_space, self.action_space = vec.observation_space, vec.action_space
+        self.preview = preview
+        if preview:
+            n = vec.single_observation_space.shape[0] + 2
+            self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
+            self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
         self.hold_steps = int(hold_steps)
         self.centers, self.edges = cell_graph(vec.layout)
@@ -96,6 +120,7 @@ class RouteGoals:
         self.last = np.zeros(self.num_envs, dtype=int)
         self.wp_i = np.zeros(self.num_envs, dtype=int)
         self.hold_left = np.full(self.num_envs, -1)    # steps until the route ends; -1: final cell not reached
+        self.preview_xy = np.zeros((self.num_envs, 2))
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
         """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
@@ -129,6 +154,15 @@ class RouteGoals:
         self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, self.sims.xy(), self.pass_radius,
                                          self.lookahead)
         self.sims.set_goal(self.wps[envs, goal_i], envs)
+        self.preview_xy = preview_points(self.wps, goal_i, self.last)
+
+    def _observe(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
+        """`obs` with the preview columns appended (if on); rows not `live` show their goal there."""
+        if not self.preview:
+            return obs
+        ahead = obs[:, :2].copy()
+        ahead[live] += self.preview_xy[live] - self.sims.goals[live]
+        return np.concatenate([obs, ahead], axis=1)
 
     def reset(self, *, seed=None, options=None):
         _, info = self.vec.reset(seed=seed, options=options)
@@ -136,7 +170,8 @@ class RouteGoals:
             self.rng = np.random.default_rng(seed)
         self._start_routes(np.arange(self.num_envs))
         self._hand_on_goals()
-        return self.sims.observe(), {**info, "goal": self.sims.goals.copy()}
+        every = np.arange(self.num_envs)
+        return self._observe(self.sims.observe(), every), {**info, "goal": self.sims.goals.copy()}
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.vec.step(actions)
@@ -151,7 +186,7 @@ class RouteGoals:
         self._hand_on_goals()
         live = np.flatnonzero(~(terminated | truncated))   # the others reset on the next step anyway
         obs[live] = self.sims.observe(live)
-        return obs, reward, terminated, truncated, info
+        return self._observe(obs, live), reward, terminated, truncated, info
 
     def close(self) -> None:
         self.vec.close()

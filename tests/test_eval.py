@@ -25,10 +25,14 @@ def test_metrics_on_known_results():
     final_xy = np.stack([np.stack([c0, c0 + 0.1]), np.stack([c0, c0]), np.stack([c2, c2])])
     objective = np.array([[100.0, 200.0], [50.0, 50.0], [-10.0, 10.0]])
     flipped = np.array([[False, False], [False, True], [False, False]])
-    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool), "flipped": flipped}
+    arrival = np.array([[40, 60], [-1, 90], [-1, -1]])     # the step each episode got to its target (-1: never)
+    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 2), bool), "flipped": flipped,
+           "arrival": arrival}
     m, archive, dem_grid = ec.corrected_metrics(layout, [r.cell for r in routes], res, "mean")
     offset = 3.38 * 250
     assert m["filled_cells"] == 2
+    assert m["arrival_rate"] == pytest.approx(3 / 6) and m["arrived_cells"] == 2     # half the episodes is enough
+    assert m["dem_arrived_cells"] == pytest.approx(np.mean([np.sqrt(0.02) / 2, np.linalg.norm(c0 - c1)]))
     assert m["fall_rate"] == 0.0 and m["flip_rate"] == pytest.approx(1 / 6)
     assert m["coverage"] == pytest.approx(2 / 1024)
     assert m["qd_score"] == pytest.approx((150.0 + offset) + (0.0 + offset))
@@ -62,6 +66,26 @@ def test_evaluate_routes_runs_full_episodes():
 
 
 
+def test_route_following_hands_a_preview_policy_the_point_after_its_goal():
+    from envs.routes import preview_points
+    layout = load_layout("ant_open")
+    seen = []
+
+    class Seeing(Agent):
+        def act(self, obs, deterministic=True, noise=None):
+            seen.append(obs.copy())
+            return np.zeros((len(obs), 8))
+
+    path = np.array([[0.5 * k, 0.0] for k in range(1, 9)] + [[4.0, 0.5 * k] for k in range(1, 5)])
+    res = ec.evaluate_routes(Seeing(obs_dim=31), layout, [ec.Route((0, 0), path)], 1, success_radius=0.3,
+                             progress=False)
+    assert res["objective"].shape == (1, 1) and all(o.shape == (1, 31) for o in seen)
+    # standing at the start, the goal is 2 m on (the look-ahead) and the preview 1 m past it
+    np.testing.assert_allclose(seen[0][0, :2], [2.0, 0.0], atol=0.05)
+    np.testing.assert_allclose(seen[0][0, 29:] - seen[0][0, :2],
+                               preview_points(path[None], np.array([3]), np.array([11]))[0] - path[3])
+
+
 def test_sampled_route_actions_are_seeded_and_mean_when_holding():
     layout = load_layout("ant_trap")
     torch.manual_seed(0)
@@ -86,8 +110,11 @@ def test_table_lists_ours_beside_paper(tmp_path):
            "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
     baseline = {**row, "coverage": 0.25, "archive": "a.safetensors", "train_env_steps": 10_000_000,
                 "train_wall_time_s": 600.0}
+    row.update(arrived_cells=7, dem_arrived_cells=0.125)
     ec.write_table({"ant_trap": {"MAP-Elites": baseline, ec.METHOD: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
+    assert "Reached in at least half of their episodes: 7 cells, DEM over them 0.12." in text
+    assert text.count("Reached in at least half") == 1     # the baseline's row has no such keys
     ours = "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |"
     me = "| MAP-Elites (ours, MuJoCo) | 4.00 | 25.00% | 1000 | 0.30 | - | - | - | - |"
     assert ours in text and me in text and text.index(ours) < text.index(me)   # our method first

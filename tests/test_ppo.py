@@ -270,9 +270,10 @@ def test_load_policy_refuses_plain_pickle(tmp_path):
 
 
 def test_load_policy_refuses_other_obs_dim(tmp_path):
-    path = tmp_path / "p31.safetensors"
-    save_policy(path, Agent(obs_dim=31), {"env": "ant_open"})
-    with pytest.raises(CheckpointError, match="observations of size 31 and actions of size 8; this env has 29 and 8"):
+    path = tmp_path / "p30.safetensors"
+    save_policy(path, Agent(obs_dim=30), {"env": "ant_open"})
+    with pytest.raises(CheckpointError, match=r"observations of size 30 and actions of size 8; this env has 29 \(or "
+                                              r"31 with the route preview\) and 8"):
         load_policy(path)
 
 
@@ -419,6 +420,25 @@ def test_widen_keeps_the_function_and_trains_the_new_units(smoke_run, tmp_path, 
     with pytest.raises(UserError, match="--init-from .*: cannot widen .*pass --hidden 64 64 to keep"):
         train(monkeypatch, tmp_path, "--run-name", "narrow", "--hidden", "32", "32",
               "--init-from", str(smoke_run / "policy.safetensors"))
+
+
+def test_the_route_preview_starts_as_the_source_and_a_single_goal_is_a_routes_end(smoke_run):
+    source, _ = load_policy(smoke_run / "policy.safetensors")
+    obs = torch.randn(32, source.obs_dim, dtype=torch.float64) * 3
+    seeing = widen(source, source.hidden, preview=True)
+    assert seeing.preview and seeing.obs_dim == source.obs_dim + 2
+    ahead = torch.cat([obs, torch.randn(32, 2, dtype=torch.float64) * 3], dim=1)   # any preview at all
+    np.testing.assert_allclose(seeing.act(ahead.numpy()), source.act(obs.numpy()), atol=1e-6)
+    torch.testing.assert_close(seeing.get_value(ahead), source.get_value(obs), atol=1e-5, rtol=0)
+    torch.testing.assert_close(seeing.obs_mean[-2:], source.obs_mean[:2])
+    # once its preview weights move, the env's 29 columns alone mean "the goal is the end"
+    with torch.no_grad():
+        seeing.actor_mean[0].weight[:, -2:] += 0.5
+    end = torch.cat([obs, obs[:, :2]], dim=1)
+    np.testing.assert_allclose(seeing.act(obs.numpy()), seeing.act(end.numpy()))
+    assert not np.allclose(seeing.act(ahead.numpy()), seeing.act(end.numpy()), atol=1e-3)
+    with pytest.raises(UserError, match="cannot drop the route preview"):
+        widen(seeing, seeing.hidden, preview=False)
 
 
 @pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
@@ -568,3 +588,41 @@ def test_route_goals_run_trains(tmp_path, monkeypatch):
           "--route-goals", "--route-cells", "6", "--total-timesteps", "256")
     assert (tmp_path / "routes" / "policy.safetensors").exists()
     assert json.loads((tmp_path / "routes" / "args.json").read_text())["route_goals"] is True
+
+
+def test_preview_points_lie_past_the_goal_and_end_on_the_final_waypoint():
+    from envs.routes import preview_points
+    # an L: east along y = 0, then north; padded with the last waypoint
+    path = np.array([[0, 0], [0.5, 0], [1, 0], [1.5, 0], [1.5, 0.5], [1.5, 1], [1.5, 1.5], [1.5, 1.5]], dtype=float)
+    wps, last = np.repeat(path[None], 4, 0), np.full(4, 6)
+    got = preview_points(wps, np.array([0, 3, 5, 6]), last, ahead=1.0)
+    np.testing.assert_allclose(got, [[1, 0],        # the first waypoint 1 m on
+                                     [1.5, 1],      # round the corner: the direction after it
+                                     [1.5, 1.5],    # less than 1 m left: the final waypoint
+                                     [1.5, 1.5]])   # the goal is the final one: the goal itself
+
+
+def test_route_goals_show_the_preview_after_the_goal(tmp_path, monkeypatch, smoke_run):
+    from envs.routes import RouteGoals, preview_points
+    vec = _maze_vec(6, random_starts=True)
+    routes = RouteGoals(vec, max_route_cells=5, seed=0, preview=True)
+    assert routes.single_observation_space.shape == (31,) and routes.observation_space.shape == (6, 31)
+    obs, _ = routes.reset(seed=0)
+    np.testing.assert_allclose(obs[:, :29], vec.sims.observe())
+    goal_i = np.array([int(np.flatnonzero(np.all(routes.wps[e] == vec.sims.goals[e], axis=1))[0]) for e in range(6)])
+    np.testing.assert_allclose(obs[:, 29:], preview_points(routes.wps, goal_i, routes.last) - vec.sims.xy())
+    obs, _, term, trunc, _ = routes.step(np.zeros((6, 8)))
+    assert obs.shape == (6, 31)
+    live = ~(term | trunc)
+    np.testing.assert_allclose(obs[live, 29:], (routes.preview_xy - vec.sims.xy())[live])
+    # training with it starts from a policy without it, and only on routes
+    train(monkeypatch, tmp_path, "--run-name", "ahead", "--env", "ant_walls", "--random-starts", "--route-goals",
+          "--route-preview", "--route-cells", "6", "--total-timesteps", "256",
+          "--init-from", str(smoke_run / "policy.safetensors"))
+    tuned, meta = load_policy(tmp_path / "ahead" / "policy.safetensors")
+    assert tuned.preview and meta["obs_dim"] == 31 and meta["args"]["route_preview"] is True
+    with pytest.raises(UserError, match="--route-preview needs --route-goals"):
+        train(monkeypatch, tmp_path, "--run-name", "alone", "--route-preview")
+    with pytest.raises(UserError, match="was trained with --route-preview: pass it"):
+        train(monkeypatch, tmp_path, "--run-name", "forgot", "--env", "ant_walls", "--route-goals",
+              "--init-from", str(tmp_path / "ahead" / "policy.safetensors"))
