@@ -8,7 +8,10 @@ are binned by path length (from the start, m); per bin: routes, the fraction of 
 arrived (torso within the success radius of the final cell's centre), the median arrival step and
 the mean speed of the arrived ones (path length / arrival time). `--milestone M` also reports the
 median step at which the ant first passed the route's first waypoint M or more metres along it
-(on AntTrap the first 4 m are the way out of the U). Writes bench/results/route_lengths_<env>.json.
+(on AntTrap the first 4 m are the way out of the U). It also bins the steps on the way (before
+arrival, ant up) by how far the goal handed to the policy was (`--goal-bins`, m): the share of those
+steps and the ant's mean speed in each; a goal closer than the look-ahead is a corner the look-ahead
+may not cut, or the final approach. Writes bench/results/route_lengths_<env>.json.
 """
 from __future__ import annotations
 
@@ -37,23 +40,30 @@ class Args:
     bins: tuple[float, ...] = (0, 4, 8, 12, 16, 20, 30, 50, 100)
     """bin edges of the route length (m)"""
     milestone: float = 4.0
+    goal_bins: tuple[float, ...] = (0, 1, 1.5, 2.01)
+    """bin edges of the handed goal's distance (m) for the speed on the way"""
     lookahead: float = 2.0
     out: str | None = None
     """default bench/results/route_lengths_<env>.json"""
 
 
 class TracingController(RouteController):
-    """`RouteController` that also keeps every live env's torso xy (E, T, 2) of the current batch."""
+    """`RouteController` that also keeps every live env's torso xy (E, T, 2) of the current batch and
+    the distance (E, T) from it to the goal it handed the policy."""
 
     def begin(self, sims, units):
         super().begin(sims, units)
         self.trace = np.full((len(units), sims.max_episode_steps + 1, 2), np.nan)
+        self.goal_dist = np.full((len(units), sims.max_episode_steps + 1), np.nan)
         self.t, self.dt = 0, sims.dt
 
     def act(self, sims, a):
-        self.trace[a, self.t] = sims.xy(a)
+        xy = sims.xy(a)
+        self.trace[a, self.t] = xy
+        actions = super().act(sims, a)
+        self.goal_dist[a, self.t] = np.linalg.norm(sims.goals[a] - xy, axis=1)
         self.t += 1
-        return super().act(sims, a)
+        return actions
 
 
 def main() -> None:
@@ -70,10 +80,17 @@ def main() -> None:
     targets = np.array([r.waypoints[-1] for r in routes])
     passed = np.full((len(routes), args.evals), -1)
     arrival = np.full((len(routes), args.evals), -1)
+    way_dist, way_speed = [], []     # per step on the way: the handed goal's distance, the torso's speed
     for k in range(args.evals):   # one batch of all routes per evaluation, so the traces stay aligned
         res = evaluate_units(controller, layout, targets, 1, success_radius=radius, seed=k, batch=len(routes),
                              progress=False)
         arrival[:, k] = res["arrival"][:, 0]
+        speed = np.linalg.norm(np.diff(controller.trace, axis=1), axis=2) / controller.dt   # (E, T): step t to t+1
+        steps = np.arange(speed.shape[1])[None, :]
+        end = np.where(arrival[:, k] > 0, arrival[:, k], speed.shape[1])[:, None]
+        on_way = (steps < end) & np.isfinite(speed)
+        way_dist.append(controller.goal_dist[:, :-1][on_way])
+        way_speed.append(speed[on_way])
         for u, w in enumerate(mile):
             if w is not None:
                 near = np.linalg.norm(controller.trace[u] - routes[u].waypoints[w], axis=1) < PASS_RADIUS
@@ -96,8 +113,17 @@ def main() -> None:
               f"median arrival step {r['median_arrival_step'] or float('nan'):5.0f}, "
               f"{r['mean_speed_mps'] or float('nan'):.2f} m/s, passed {args.milestone:g} m at step "
               f"{r['median_milestone_step'] or float('nan'):.0f}")
+    way_dist, way_speed = np.concatenate(way_dist), np.concatenate(way_speed)
+    by_goal = []
+    for lo, hi in zip(args.goal_bins[:-1], args.goal_bins[1:]):
+        m = (way_dist >= lo) & (way_dist < hi)
+        by_goal.append({"goal_m": [lo, hi], "share": float(m.mean()),
+                        "mean_speed_mps": float(way_speed[m].mean()) if m.any() else None})
+        print(f"goal {lo:g}-{hi:g} m away: {m.mean():5.1%} of the steps on the way, "
+              f"{by_goal[-1]['mean_speed_mps'] or float('nan'):.2f} m/s")
     out = {"plan": args.plan, "ckpt": opened.ckpt, "evals": args.evals, "lookahead": args.lookahead,
-           "episode_length": layout.episode_length, "milestone_m": args.milestone, "bins": rows}
+           "episode_length": layout.episode_length, "milestone_m": args.milestone, "bins": rows,
+           "speed_on_the_way": {"mean_speed_mps": float(way_speed.mean()), "by_goal_distance": by_goal}}
     path = ROOT / (args.out or f"bench/results/route_lengths_{layout.name}.json")
     atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
     print(f"-> {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}")
