@@ -192,6 +192,8 @@ def main() -> None:
             raise UserError(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
     if args.init_action_std is not None and not args.init_action_std > 0:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
+    if args.reward.route_progress and not args.route_goals:
+        raise UserError("--reward.route-progress needs --route-goals: it pays the speed along a route")
     if args.route_preview and not args.route_goals:
         raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:

@@ -20,6 +20,7 @@ from envs.errors import UserError
 from envs.ground_truth import cell_graph
 
 PREVIEW_AHEAD = 1.0   # m: the preview is the first waypoint at least this far past the goal
+ROUTE_SPEED_CLIP = 5.0  # m/s: above any gait's speed; bounds a projection's jump from one leg to the next
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
@@ -78,6 +79,26 @@ def preview_points(wps: np.ndarray, goal_i: np.ndarray, last: np.ndarray, ahead:
     return wps[rows, np.where(far.any(1), far.argmax(1), last)]
 
 
+def route_position(wps: np.ndarray, wp_i: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """How far along its route each torso is (E,), m: the arc length of its projection onto the
+    nearer of the two legs before waypoint `wp_i` (the one into it, and the one into the waypoint
+    just passed, within whose pass radius the ant may still be). wps (E, K, 2) padded waypoints."""
+    E, K = wp_i.shape[0], wps.shape[1]
+    rows = np.arange(E)
+    legs = np.linalg.norm(np.diff(wps, axis=1), axis=2)                          # (E, K - 1)
+    start = np.concatenate([np.zeros((E, 1)), np.cumsum(legs, axis=1)], axis=1)   # arc length at each waypoint
+    best_s, best_d = np.zeros(E), np.full(E, np.inf)
+    for back in (2, 1):
+        j = np.clip(wp_i - back, 0, K - 2)
+        a, b = wps[rows, j], wps[rows, j + 1]
+        seg = b - a
+        t = np.clip(((xy - a) * seg).sum(1) / np.maximum((seg ** 2).sum(1), 1e-12), 0.0, 1.0)
+        d = np.linalg.norm(xy - (a + t[:, None] * seg), axis=1)
+        nearer = d < best_d
+        best_s[nearer], best_d[nearer] = (start[rows, j] + t * legs[rows, j])[nearer], d[nearer]
+    return best_s
+
+
 class RouteGoals:
     """A training vector env (`AntGoalVectorEnv`, built without goal resampling) whose goals follow
     routes; the same reset/step interface and spaces.
@@ -92,6 +113,8 @@ class RouteGoals:
     step) and observation stay consistent. With `preview` the observations (n, 31) end with the
     route's point after the goal relative to the torso (`preview_points`); an episode's last
     observation, whose route has already been replaced, shows its goal there (a route's end).
+    The reward config's `route_progress` adds that many times the speed along the route (m/s, from
+    `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`.
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
@@ -121,6 +144,8 @@ class RouteGoals:
         self.wp_i = np.zeros(self.num_envs, dtype=int)
         self.hold_left = np.full(self.num_envs, -1)    # steps until the route ends; -1: final cell not reached
         self.preview_xy = np.zeros((self.num_envs, 2))
+        self.route_progress = float(vec.sims.reward_config.route_progress)
+        self.route_s = np.zeros(self.num_envs)        # route_position after the last hand-on
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
         """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
@@ -155,6 +180,7 @@ class RouteGoals:
                                          self.lookahead)
         self.sims.set_goal(self.wps[envs, goal_i], envs)
         self.preview_xy = preview_points(self.wps, goal_i, self.last)
+        self.route_s = route_position(self.wps, self.wp_i, self.sims.xy())
 
     def _observe(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
         """`obs` with the preview columns appended (if on); rows not `live` show their goal there."""
@@ -176,6 +202,12 @@ class RouteGoals:
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.vec.step(actions)
         envs = np.arange(self.num_envs)
+        if self.route_progress:
+            speed = (route_position(self.wps, self.wp_i, self.sims.xy()) - self.route_s) / self.sims.dt
+            term = self.route_progress * np.clip(speed, -ROUTE_SPEED_CLIP, ROUTE_SPEED_CLIP)
+            term[info["autoreset"]] = 0.0     # a reset step: the route was not walked
+            reward = reward + term
+            info["reward_route_progress"] = term
         arrived = ((self.hold_left < 0) & (self.wp_i == self.last) & ~info["autoreset"]
                    & (np.linalg.norm(self.sims.xy() - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
         info["goal_reached"] = arrived

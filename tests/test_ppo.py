@@ -617,12 +617,49 @@ def test_route_goals_show_the_preview_after_the_goal(tmp_path, monkeypatch, smok
     np.testing.assert_allclose(obs[live, 29:], (routes.preview_xy - vec.sims.xy())[live])
     # training with it starts from a policy without it, and only on routes
     train(monkeypatch, tmp_path, "--run-name", "ahead", "--env", "ant_walls", "--random-starts", "--route-goals",
-          "--route-preview", "--route-cells", "6", "--total-timesteps", "256",
+          "--route-preview", "--route-cells", "6", "--total-timesteps", "256", "--reward.route-progress", "10",
           "--init-from", str(smoke_run / "policy.safetensors"))
     tuned, meta = load_policy(tmp_path / "ahead" / "policy.safetensors")
     assert tuned.preview and meta["obs_dim"] == 31 and meta["args"]["route_preview"] is True
+    assert meta["reward_config"]["route_progress"] == 10.0
     with pytest.raises(UserError, match="--route-preview needs --route-goals"):
         train(monkeypatch, tmp_path, "--run-name", "alone", "--route-preview")
     with pytest.raises(UserError, match="was trained with --route-preview: pass it"):
         train(monkeypatch, tmp_path, "--run-name", "forgot", "--env", "ant_walls", "--route-goals",
               "--init-from", str(tmp_path / "ahead" / "policy.safetensors"))
+
+
+def test_route_position_follows_the_legs_before_the_next_waypoint():
+    from envs.routes import route_position
+    path = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [2, 2], [2, 2]], dtype=float)     # an L, padded
+    wps = np.repeat(path[None], 4, 0)
+    xy = np.array([[0.4, 0.1],     # on the first leg, heading for waypoint 1
+                   [1.9, 0.3],     # round the corner: waypoint 3 next, the leg into it is nearer
+                   [2.2, 1.5],     # past waypoint 3 (passed), on the leg into 4
+                   [5.0, 5.0]])    # far off: the nearer leg's end
+    np.testing.assert_allclose(route_position(wps, np.array([1, 3, 4, 4]), xy), [0.4, 2.3, 3.5, 4.0])
+
+
+def test_route_progress_pays_the_speed_along_the_route(tmp_path, monkeypatch):
+    from envs import RewardConfig
+    from envs.routes import RouteGoals
+    vec = _maze_vec(4, random_starts=True, reward_config=RewardConfig(route_progress=2.0))
+    routes = RouteGoals(vec, max_route_cells=5, seed=0)
+    routes.reset(seed=0)
+
+    def glide(idx, action):   # the torso glides at its goal at 1 m/s
+        before = vec.sims.xy(idx)
+        for i in idx.tolist():
+            d = vec.sims.goals[i] - vec.sims._qpos[i][:2]
+            vec.sims._qpos[i][:2] += d * min(1.0, vec.sims.dt / max(np.linalg.norm(d), 1e-9))
+        return before, vec.sims.qpos(idx), vec.sims.qvel(idx), None
+    vec.sims._physics = glide
+    terms = []
+    for _ in range(200):
+        _, reward, _, _, info = routes.step(np.zeros((4, 8)))
+        terms.append(info["reward_route_progress"])
+    terms = np.concatenate(terms)
+    assert np.median(terms[terms != 0]) == pytest.approx(2.0 * 1.0, abs=0.05)   # 2 per m/s, at 1 m/s along it
+    assert terms.max() <= 2.0 * 5.0
+    with pytest.raises(UserError, match="--reward.route-progress needs --route-goals"):
+        train(monkeypatch, tmp_path, "--run-name", "alone", "--reward.route-progress", "1")
