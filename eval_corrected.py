@@ -134,7 +134,7 @@ class RouteController:
         xy = sims.xy(a)
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy,
                                             self.pass_radius, self.lookahead)
-        sims.set_goal(self.wps[a, goal_i], a)
+        sims.set_goal(self.goal_points(a, xy, goal_i), a)
         obs = sims.observe(a)
         if self.agent.preview:
             obs = np.concatenate([obs, preview_points(self.wps[a], goal_i, self.last[a]) - xy], axis=1)
@@ -143,6 +143,10 @@ class RouteController:
         noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
         noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
         return self.agent.act(obs, noise=noise)
+
+    def goal_points(self, a: np.ndarray, xy: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
+        """The goals (n, 2), m, handed to envs `a` at torsos `xy`: their routes' waypoints `goal_i`."""
+        return self.wps[a, goal_i]
 
 
 def episode_seed(seed: int, unit: int, k: int, shared_noise: bool) -> int:
@@ -267,7 +271,8 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     filled = filled_cells(layout, archive)
     # The DEM of the cells the ant gets to: in at least half of their episodes it was within the
     # success radius of the target at some step (on AntTrap the rest are mostly routes too long for 250 steps).
-    arrived = (res["arrival"] >= 0).mean(axis=1) >= 0.5 if "arrival" in res else np.zeros(len(cells), dtype=bool)
+    reached = res["arrival"] >= 0 if "arrival" in res else None
+    arrived = reached.mean(axis=1) >= 0.5 if reached is not None else np.zeros(len(cells), dtype=bool)
     metrics = {
         "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
         "coverage": float(stats.coverage),
@@ -275,7 +280,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
         "dem": float(err.mean()) if len(err) else None,
         "filled_cells": int(stats.num_elites),
         "evaluated_cells": len(cells),
-        "arrival_rate": float((res["arrival"] >= 0).mean()) if "arrival" in res and len(cells) else None,
+        "arrival_rate": float(reached.mean()) if reached is not None and len(cells) else None,
         "arrived_cells": int(arrived.sum()),
         "dem_arrived_cells": float(err[arrived].mean()) if arrived.any() else None,
         "fall_rate": float(res["fell"].mean()) if len(cells) else 0.0,

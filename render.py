@@ -85,11 +85,12 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
     steps = min(layout.episode_length, int(seconds / sims.dt))
     every = max(1, round(1.0 / (fps * sims.dt)))
     controller = RouteController(agent, [Route((0, 0), waypoints)], pass_radius, lookahead)   # the evaluator's
-    controller.begin(sims, np.zeros(1, dtype=int))
+    only = np.zeros(1, dtype=int)        # the one sim, following route 0
+    controller.begin(sims, only)
     frames = []
     try:
         for t in range(steps):
-            _, _, term, _, _ = sims.step(controller.act(sims, np.zeros(1, dtype=int)))
+            _, _, term, _, _ = sims.step(controller.act(sims, only))
             if t % every == 0:
                 renderer.update_scene(sims.datas[0], camera=cam)
                 for w in waypoints[:-1]:

@@ -23,7 +23,6 @@ sys.path.insert(0, str(ROOT))
 
 import eval_corrected as ec  # noqa: E402
 from envs import run_cli  # noqa: E402
-from envs.routes import follow_route  # noqa: E402
 
 STEPS = 8
 CORNER_TOLERANCE = 0.25   # m, follow_route's default
@@ -50,12 +49,8 @@ def slide_goal(wps: np.ndarray, wp_i: np.ndarray, goal_i: np.ndarray, last: np.n
 
 
 class SlidingController(ec.RouteController):
-    def act(self, sims, a):
-        xy = sims.xy(a)
-        self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy, self.pass_radius,
-                                            self.lookahead)
-        sims.set_goal(slide_goal(self.wps[a], self.wp_i[a], goal_i, self.last[a], xy, self.lookahead), a)
-        return self.agent.act(sims.observe(a))
+    def goal_points(self, a, xy, goal_i):
+        return slide_goal(self.wps[a], self.wp_i[a], goal_i, self.last[a], xy, self.lookahead)
 
 
 if __name__ == "__main__":

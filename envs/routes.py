@@ -143,9 +143,9 @@ class RouteGoals:
         self.last = np.zeros(self.num_envs, dtype=int)
         self.wp_i = np.zeros(self.num_envs, dtype=int)
         self.hold_left = np.full(self.num_envs, -1)    # steps until the route ends; -1: final cell not reached
-        self.preview_xy = np.zeros((self.num_envs, 2))
         self.route_progress = float(vec.sims.reward_config.route_progress)
-        self.route_s = np.zeros(self.num_envs)        # route_position after the last hand-on
+        self.preview_xy = np.zeros((self.num_envs, 2))   # kept only with `preview`
+        self.route_s = np.zeros(self.num_envs)           # route_position after the last hand-on, kept only with route progress
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
         """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
@@ -175,12 +175,13 @@ class RouteGoals:
             self.last[e], self.wp_i[e], self.hold_left[e] = len(w) - 1, 0, -1
 
     def _hand_on_goals(self) -> None:
-        envs = np.arange(self.num_envs)
-        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, self.sims.xy(), self.pass_radius,
-                                         self.lookahead)
+        envs, xy = np.arange(self.num_envs), self.sims.xy()
+        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, xy, self.pass_radius, self.lookahead)
         self.sims.set_goal(self.wps[envs, goal_i], envs)
-        self.preview_xy = preview_points(self.wps, goal_i, self.last)
-        self.route_s = route_position(self.wps, self.wp_i, self.sims.xy())
+        if self.preview:
+            self.preview_xy = preview_points(self.wps, goal_i, self.last)
+        if self.route_progress:
+            self.route_s = route_position(self.wps, self.wp_i, xy)
 
     def _observe(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
         """`obs` with the preview columns appended (if on); rows not `live` show their goal there."""
@@ -201,15 +202,15 @@ class RouteGoals:
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.vec.step(actions)
-        envs = np.arange(self.num_envs)
+        envs, xy = np.arange(self.num_envs), self.sims.xy()
         if self.route_progress:
-            speed = (route_position(self.wps, self.wp_i, self.sims.xy()) - self.route_s) / self.sims.dt
+            speed = (route_position(self.wps, self.wp_i, xy) - self.route_s) / self.sims.dt
             term = self.route_progress * np.clip(speed, -ROUTE_SPEED_CLIP, ROUTE_SPEED_CLIP)
             term[info["autoreset"]] = 0.0     # a reset step: the route was not walked
             reward = reward + term
             info["reward_route_progress"] = term
         arrived = ((self.hold_left < 0) & (self.wp_i == self.last) & ~info["autoreset"]
-                   & (np.linalg.norm(self.sims.xy() - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
+                   & (np.linalg.norm(xy - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
         info["goal_reached"] = arrived
         self.hold_left[arrived] = self.hold_steps
         ended = self.hold_left == 0
