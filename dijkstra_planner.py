@@ -3,8 +3,8 @@
     python dijkstra_planner.py --ckpt results/policy.safetensors --env ant_trap
     python dijkstra_planner.py --env ant_maze --mode exact        # one node popped at a time
 
-The graph is the layout's archive grid, each cell joined to its 8 neighbours; the source is the
-start cell. No walls are given: an edge exists only if a probe succeeds. A probe restores the
+The graph is the layout's archive grid, each cell joined to its 8 neighbours (`--neighbour-radius`:
+also to the cells within that many metres); the source is the start cell. No walls are given: an edge exists only if a probe succeeds. A probe restores the
 simulator state saved when the current cell was reached, sets the goal to the neighbour's centre
 and rolls the policy out for at most `probe_steps`; it succeeds if the torso comes within
 `success_radius` of the centre. A probe that improves the neighbour's distance stores its end state
@@ -52,6 +52,23 @@ from policy import atomic_write, load_policy
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
 
+def neighbour_offsets(cell_size, radius: float = 0.0) -> list[tuple[int, int]]:
+    """Grid offsets (di, dj) a cell is joined to: its 8 neighbours (`NEIGHBOURS`, the paper's graph)
+    and, with `radius` > 0, every cell whose centre lies within `radius` m of its own (cells of
+    `cell_size` (2,) m) and no other cell's centre lies between (di, dj coprime: an edge through a
+    centre is two shorter edges already). 8-connected shortest paths zigzag wherever the way is not
+    along a row, a column or a diagonal; the longer edges let a path run straight."""
+    out = list(NEIGHBOURS)
+    sx, sy = (float(c) for c in cell_size)
+    ki, kj = int(radius // sx), int(radius // sy)
+    for di in range(-ki, ki + 1):
+        for dj in range(-kj, kj + 1):
+            if (max(abs(di), abs(dj)) > 1 and np.gcd(di, dj) == 1
+                    and np.hypot(di * sx, dj * sy) <= radius + 1e-9):
+                out.append((di, dj))
+    return out
+
+
 @dataclass
 class Args:
     ckpt: str = "results/policy.safetensors"
@@ -76,6 +93,10 @@ class Args:
     wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
     the plan then takes the one that keeps off the walls, which is where the ant turns over. The
     planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
+    neighbour_radius: float = 0.0
+    """m. 0: each cell is joined to its 8 neighbours (the paper's graph). > 0: also to every cell whose
+    centre lies within this radius (`neighbour_offsets`), so that paths run straight instead of
+    zigzagging along rows and diagonals; costs a probe per extra edge"""
     margin: int = 2
     """planning cells added outside the archive bounds on every side: the world goes on past the
     bounds (descriptors are clipped), and the trap's only exit lies at x < 0"""
@@ -247,9 +268,10 @@ class ProbeRunner:
 
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
          band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, contact_cost: float = 0.0,
-         step_dt: float = 0.05,
+         step_dt: float = 0.05, neighbours: list[tuple[int, int]] = NEIGHBOURS,
          journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
-    """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side.
+    """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side, each
+    cell joined to the cells at the grid offsets `neighbours` (default the 8 neighbours).
 
     Which nodes are settled (popped) when:
     - exact: one node, once every probe has ended;
@@ -345,7 +367,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             popped = pop_ready()
             new = []
             for u in popped:
-                for di, dj in NEIGHBOURS:
+                for di, dj in neighbours:
                     v = (u[0] + di, u[1] + dj)
                     if -m <= v[0] < nx + m and -m <= v[1] < ny + m and not settled[at(v)]:
                         p = known.get((u, v)) or Probe(u, v)
@@ -472,9 +494,10 @@ def main() -> None:
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
-                                                      args.edge_speed, args.contact_cost) < 0:
+                                                      args.edge_speed, args.contact_cost,
+                                                      args.neighbour_radius) < 0:
         raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
-                        "--edge-speed and --contact-cost non-negative")
+                        "--edge-speed, --contact-cost and --neighbour-radius non-negative")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -494,7 +517,9 @@ def main() -> None:
     t0 = time.time()
     try:
         result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
-                      edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt, journal_path=journal, resume=args.resume)
+                      edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
+                      neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
+                      journal_path=journal, resume=args.resume)
     finally:
         runner.close()
     wall = time.time() - t0

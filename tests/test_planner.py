@@ -68,12 +68,12 @@ def uneven(p):
     return 3 + (7 * p.src[0] + 5 * p.src[1] + 3 * p.dst[0] + p.dst[1]) % 15
 
 
-def truth_graph(layout):
+def truth_graph(layout, neighbours=dp.NEIGHBOURS):
     g = nx.Graph()
     nxc, nyc = layout.resolution
     for i in range(nxc):
         for j in range(nyc):
-            for di, dj in dp.NEIGHBOURS:
+            for di, dj in neighbours:
                 v = (i + di, j + dj)
                 if 0 <= v[0] < nxc and 0 <= v[1] < nyc and free_edge(layout, (i, j), v):
                     g.add_edge((i, j), v, weight=float(np.linalg.norm(
@@ -102,6 +102,33 @@ def test_distances_equal_networkx(mode, band):
                 assert free_edge(layout, tuple(par), (i, j))
     # cells on the far side of the wall are reached around its end, so further than straight line
     assert res["dist"][4, 0] > np.linalg.norm(layout.cell_center((4, 0)) - layout.cell_center((0, 0))) + 0.5
+
+
+def test_neighbour_offsets_add_the_cells_within_the_radius_no_centre_lies_between():
+    assert dp.neighbour_offsets((0.9375, 0.5), 0.0) == dp.NEIGHBOURS
+    offs = dp.neighbour_offsets((0.9375, 0.5), 2.2)
+    assert set(dp.NEIGHBOURS) <= set(offs) and len(offs) == len(set(offs)) == 20
+    assert (2, 1) in offs and (1, 3) in offs          # 2.02 m and 1.77 m away
+    assert (0, 2) not in offs and (2, 2) not in offs  # through the centre of (0, 1) / (1, 1)
+    assert (3, 1) not in offs and (1, 5) not in offs  # 2.86 m, 2.69 m: beyond the radius
+    assert all(np.hypot(0.9375 * di, 0.5 * dj) <= 2.2 for di, dj in offs if max(abs(di), abs(dj)) > 1)
+
+
+def test_a_wider_neighbourhood_gives_networkx_distances_on_its_graph_and_straighter_paths():
+    layout = small_layout()
+    offs = dp.neighbour_offsets(layout.cell_size, 2.3)
+    res = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode="async", band=0.0,
+                  neighbours=offs, progress=False)
+    truth = nx.single_source_dijkstra_path_length(truth_graph(layout, offs), (0, 0))
+    for c, d in truth.items():
+        assert res["dist"][c] == pytest.approx(d, abs=1e-9), c
+    for i, j in zip(*np.nonzero(res["parent"][..., 0] >= 0)):
+        assert free_edge(layout, tuple(res["parent"][i, j]), (i, j))
+    eight = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
+    assert res["dist"][1, 2] == pytest.approx(np.hypot(1, 2))     # one straight edge, not a zigzag
+    assert eight["dist"][1, 2] == pytest.approx(1 + np.sqrt(2))
+    both = np.isfinite(eight["dist"])
+    assert (res["dist"][both] <= eight["dist"][both] + 1e-9).all()
 
 
 def test_async_band_settles_early_but_never_below_the_true_distance():
