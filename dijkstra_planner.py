@@ -300,9 +300,15 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
     def at(c):
         return c[0] + m, c[1] + m
 
+    start_xy = np.asarray(layout.start, dtype=float)
+
     def weight(p: Probe) -> float:
-        """The edge's length (m): a lower bound of its cost, known before the probe runs."""
-        return float(np.linalg.norm(layout.cell_center(p.dst) - layout.cell_center(p.src)))
+        """The edge's length (m): a lower bound of its cost, known before the probe runs. Edges out
+        of the start cell are measured from the start itself, where its probes begin: on AntTrap the
+        ant stands 0.53 m from that cell's centre, on its corner, and from the centre the ways out
+        of the U tie, one of them a step back into the U first."""
+        src = start_xy if p.src == start else layout.cell_center(p.src)
+        return float(np.linalg.norm(layout.cell_center(p.dst) - src))
 
     def cost(p: Probe) -> float:
         """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow or

@@ -131,6 +131,21 @@ def test_a_wider_neighbourhood_gives_networkx_distances_on_its_graph_and_straigh
     assert (res["dist"][both] <= eight["dist"][both] + 1e-9).all()
 
 
+def test_edges_out_of_the_start_cell_are_measured_from_the_start():
+    """The start (0.5, 0) lies on the corner of cells (0, 4) and (0, 5): the neighbours on its side
+    cost their distance from the start itself, so a path from it does not step back across it."""
+    d = small_layout().to_dict()
+    d.update(start=[0.5, 0.0], bounds={"low": [0, -3], "high": [6, 3]})
+    layout = layout_from_dict(d)
+    start = tuple(layout.cell_of(layout.start))
+    assert start == (0, 3)
+    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
+    assert res["dist"][0, 2] == pytest.approx(0.5)      # centre (0.5, -0.5), beside the start
+    assert res["dist"][0, 4] == pytest.approx(1.5)      # centre (0.5, 1.5), behind the start cell
+    assert res["dist"][1, 2] == pytest.approx(np.hypot(1, 0.5))
+    assert tuple(res["parent"][0, 1]) == (0, 2)         # down, not through the start cell's centre
+
+
 def test_async_band_settles_early_but_never_below_the_true_distance():
     layout = small_layout()
     truth = nx.single_source_dijkstra_path_length(truth_graph(layout), (0, 0))
