@@ -3,11 +3,12 @@
     python dijkstra_planner.py --ckpt results/policy.safetensors --env ant_trap
     python dijkstra_planner.py --env ant_maze --mode exact        # one node popped at a time
 
-The graph is the layout's archive grid, each cell joined to its 8 neighbours (`--neighbour-radius`:
-also to the cells within that many metres); the source is the start cell. No walls are given: an edge exists only if a probe succeeds. A probe restores the
-simulator state saved when the current cell was reached, sets the goal to the neighbour's centre
-and rolls the policy out for at most `probe_steps`; it succeeds if the torso comes within
-`success_radius` of the centre. A probe that improves the neighbour's distance stores its end state
+The graph is the layout's archive grid, each cell joined to its 8 neighbours (with
+`--neighbour-radius`, also to the cells within that many metres); the source is the start cell. No
+walls are given: an edge exists only if a probe succeeds. A probe restores the simulator state
+saved when the current cell was reached, sets the goal to the neighbour's centre and rolls the
+policy out for at most `probe_steps`; it succeeds if the torso comes within `success_radius` of the
+centre. A probe that improves the neighbour's distance stores its end state
 as the neighbour's saved state.
 
 Three departures from the paper's plain rule, all measured on the generated mazes (README, "New
@@ -304,7 +305,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
 
     def weight(p: Probe) -> float:
         """The edge's length (m): a lower bound of its cost, known before the probe runs. Edges out
-        of the start cell are measured from the start itself, where its probes begin: on AntTrap the
+        of the start cell are measured from the start itself, where their probes begin: on AntTrap the
         ant stands 0.53 m from that cell's centre, on its corner, and from the centre the ways out
         of the U tie, one of them a step back into the U first."""
         src = start_xy if p.src == start else layout.cell_center(p.src)
