@@ -1,0 +1,110 @@
+"""Two plans of one layout side by side: how long their routes are, and which cells each reaches.
+
+    python bench/compare_plans.py --plans runs/cand/sf_plan_seed0.json runs/cand/sf_plan_seed1.json --evals 2
+    python bench/compare_plans.py --plans P --radii 0 2.2        # also the ground truth's path lengths
+
+For each plan: how many of its routes are at most L m long (from the start, as followed:
+`eval_corrected.route_legs`) and their mean number of waypoints. With two plans and `--evals N`,
+every route of both is followed N times (`eval_corrected.evaluate_routes`, the evaluator's rule),
+and the cells one plan reaches in more of its N episodes than the other are counted, split by the
+side of the layout's start they lie on (y below or above it: on AntTrap the two ways out of the U).
+`--radii` counts the cells within L m of the start on the ground-truth graph (`envs.ground_truth`:
+cell centres and straight edges keeping the ant's radius from every wall) when each cell is joined
+to its 8 neighbours (0) or to the cells `dijkstra_planner.neighbour_offsets` adds within R m.
+"""
+from __future__ import annotations
+
+import heapq
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from dijkstra_planner import neighbour_offsets  # noqa: E402
+from envs import Layout, run_cli  # noqa: E402
+from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance  # noqa: E402
+from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan  # noqa: E402
+
+
+@dataclass
+class Args:
+    plans: tuple[str, ...] = ("results/plan_ant_trap.json",)
+    evals: int = 0
+    """episodes per route for the cell-by-cell comparison of two plans (0: no comparison)"""
+    lengths: tuple[float, ...] = (14, 16, 18, 20, 22)
+    """route lengths (m) to count up to"""
+    radii: tuple[float, ...] = ()
+    """neighbour radii (m) of the ground-truth counts (0: the 8 neighbours)"""
+    ckpt: str | None = None
+
+
+def ground_truth_lengths(layout: Layout, radius: float, margin: int = 2, step: float = 0.1) -> np.ndarray:
+    """Shortest path lengths (nx, ny), m, from the start to every archive cell on the ground-truth
+    graph joined by `neighbour_offsets(radius)` (inf where unreachable); from the start itself."""
+    nx, ny = layout.resolution
+    idx = np.stack(np.meshgrid(np.arange(-margin, nx + margin), np.arange(-margin, ny + margin), indexing="ij"), -1)
+    centers = layout.cell_center(idx)
+    free = (wall_clearance(layout, centers.reshape(-1, 2)) > ANT_BODY_RADIUS).reshape(centers.shape[:2])
+    offsets = neighbour_offsets(layout.cell_size, radius)
+    start = tuple(int(c) + margin for c in layout.cell_of(layout.start))
+    dist = np.full(free.shape, np.inf)
+    dist[start] = 0.0
+    heap = [(0.0, start)]
+    while heap:
+        d, u = heapq.heappop(heap)
+        if d > dist[u]:
+            continue
+        src = np.asarray(layout.start, dtype=float) if u == start else centers[u]
+        for di, dj in offsets:
+            v = (u[0] + di, u[1] + dj)
+            if not (0 <= v[0] < free.shape[0] and 0 <= v[1] < free.shape[1]) or not free[v]:
+                continue
+            w = float(np.linalg.norm(centers[v] - src))
+            if d + w >= dist[v]:
+                continue
+            seg = src + np.linspace(0, 1, max(2, int(np.ceil(w / step)) + 1))[:, None] * (centers[v] - src)
+            if (wall_clearance(layout, seg) > ANT_BODY_RADIUS).all():
+                dist[v] = d + w
+                heapq.heappush(heap, (d + w, v))
+    return dist[margin:margin + nx, margin:margin + ny]
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    opened = [open_plan(p, args.ckpt) for p in args.plans]
+    layout = opened[0].layout
+    per_plan = []
+    for path, op in zip(args.plans, opened):
+        routes = routes_from_plan(op.plan)
+        length = np.array([route_legs(layout.start, r.waypoints).sum() for r in routes])
+        counts = ", ".join(f"<= {L:g} m: {int((length <= L).sum())}" for L in args.lengths)
+        print(f"{path}: {len(routes)} routes; {counts}; "
+              f"{np.mean([len(r.waypoints) for r in routes]):.1f} waypoints on average")
+        per_plan.append(routes)
+    for r in args.radii:
+        d = ground_truth_lengths(layout, r)
+        counts = ", ".join(f"<= {L:g} m: {int((d <= L).sum())}" for L in args.lengths)
+        print(f"ground truth, neighbour radius {r:g} m: {counts}")
+    if args.evals > 0 and len(opened) == 2:
+        reached = []
+        for op, routes in zip(opened, per_plan):
+            res = evaluate_routes(op.agent, layout, routes, args.evals, success_radius=op.success_radius)
+            reached.append({r.cell: int((res["arrival"][i] > 0).sum()) for i, r in enumerate(routes)})
+        common = sorted(set(reached[0]) & set(reached[1]))
+        start_row = int(layout.cell_of(layout.start)[1])
+        for a, b in ((0, 1), (1, 0)):
+            better = [c for c in common if reached[a][c] > reached[b][c]]
+            below = sum(c[1] < start_row for c in better)
+            print(f"better in {args.plans[a]}: {len(better)} cells ({below} below the start's row, "
+                  f"{len(better) - below} at or above it)")
+
+
+if __name__ == "__main__":
+    run_cli(main)
