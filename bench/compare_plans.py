@@ -8,7 +8,7 @@ For each plan: how many of its routes are at most L m long (from the start, as f
 every route of both is followed N times (`eval_corrected.evaluate_routes`, the evaluator's rule),
 and the cells one plan reaches in more of its N episodes than the other are counted, split by the
 side of the layout's start they lie on (y below or above it: on AntTrap the two ways out of the U).
-`--radii` counts the cells within L m of the start on the ground-truth graph (`envs.ground_truth`:
+`--radii` counts the cells within L m of the start on the ground-truth graph (`envs.ground_truth.cell_graph`:
 cell centres and straight edges keeping the ant's radius from every wall) when each cell is joined
 to its 8 neighbours (0) or to the cells `dijkstra_planner.neighbour_offsets` adds within R m.
 """
@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from dijkstra_planner import neighbour_offsets  # noqa: E402
 from envs import Layout, run_cli  # noqa: E402
-from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance  # noqa: E402
+from envs.ground_truth import cell_graph  # noqa: E402
 from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan  # noqa: E402
 
 
@@ -44,34 +44,27 @@ class Args:
     ckpt: str | None = None
 
 
-def ground_truth_lengths(layout: Layout, radius: float, margin: int = 2, step: float = 0.1) -> np.ndarray:
+def ground_truth_lengths(layout: Layout, radius: float, margin: int = 2) -> np.ndarray:
     """Shortest path lengths (nx, ny), m, from the start to every archive cell on the ground-truth
-    graph joined by `neighbour_offsets(radius)` (inf where unreachable); from the start itself."""
+    graph (`envs.ground_truth.cell_graph`) joined by `neighbour_offsets(radius)`, inf where
+    unreachable; the start cell's edges are measured from the start itself, as the planner's are."""
     nx, ny = layout.resolution
-    idx = np.stack(np.meshgrid(np.arange(-margin, nx + margin), np.arange(-margin, ny + margin), indexing="ij"), -1)
-    centers = layout.cell_center(idx)
-    free = (wall_clearance(layout, centers.reshape(-1, 2)) > ANT_BODY_RADIUS).reshape(centers.shape[:2])
-    offsets = neighbour_offsets(layout.cell_size, radius)
+    centers, edges = cell_graph(layout, margin=margin, offsets=neighbour_offsets(layout.cell_size, radius))
     start = tuple(int(c) + margin for c in layout.cell_of(layout.start))
-    dist = np.full(free.shape, np.inf)
-    dist[start] = 0.0
-    heap = [(0.0, start)]
+    dist = np.full(centers.shape[:2], np.inf)
+    if start in edges:
+        dist[start] = 0.0
+    heap = [(0.0, start)] if start in edges else []
     while heap:
         d, u = heapq.heappop(heap)
         if d > dist[u]:
             continue
         src = np.asarray(layout.start, dtype=float) if u == start else centers[u]
-        for di, dj in offsets:
-            v = (u[0] + di, u[1] + dj)
-            if not (0 <= v[0] < free.shape[0] and 0 <= v[1] < free.shape[1]) or not free[v]:
-                continue
-            w = float(np.linalg.norm(centers[v] - src))
-            if d + w >= dist[v]:
-                continue
-            seg = src + np.linspace(0, 1, max(2, int(np.ceil(w / step)) + 1))[:, None] * (centers[v] - src)
-            if (wall_clearance(layout, seg) > ANT_BODY_RADIUS).all():
-                dist[v] = d + w
-                heapq.heappush(heap, (d + w, v))
+        for v in edges[u]:
+            w = d + float(np.linalg.norm(centers[v] - src))
+            if w < dist[v]:
+                dist[v] = w
+                heapq.heappush(heap, (w, v))
     return dist[margin:margin + nx, margin:margin + ny]
 
 

@@ -38,8 +38,11 @@ def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
     return out
 
 
+EIGHT_NEIGHBOURS = ((1, 0), (0, 1), (1, 1), (1, -1))
+
+
 def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int = 2,
-               step: float = 0.1) -> tuple[np.ndarray, dict]:
+               step: float = 0.1, offsets=EIGHT_NEIGHBOURS) -> tuple[np.ndarray, dict]:
     """The walkable graph of archive cells, from the geometry alone.
 
     Grid = the archive's cells plus `margin` rings outside the bounds (the world does not end at
@@ -47,7 +50,8 @@ def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int
     (a - m, b - m)). Returns the grid's cell centres (nx + 2m, ny + 2m, 2), m, and the edges: grid
     position (a, b) -> list of 8-neighbouring grid positions whose centres keep `body_radius` from
     every wall along the straight segment between them, for every free cell (a cell whose centre
-    keeps that clearance).
+    keeps that clearance). `offsets`: the grid offsets (di, dj) that join cells instead of the 8
+    neighbours' (each edge is undirected: an offset and its negation are one).
     """
     nx, ny = layout.resolution
     m = int(margin)
@@ -56,7 +60,8 @@ def cell_graph(layout: Layout, body_radius: float = ANT_BODY_RADIUS, margin: int
     free = (wall_clearance(layout, centers.reshape(-1, 2)) > body_radius).reshape(centers.shape[:2])
     edges: dict = {(int(a), int(b)): [] for a, b in zip(*np.nonzero(free))}
     cells = np.argwhere(free)
-    for d in ((1, 0), (0, 1), (1, 1), (1, -1)):          # each undirected edge once, all cells at a time
+    halves = list(dict.fromkeys(max(tuple(d), (-d[0], -d[1])) for d in offsets))   # in the given order
+    for d in halves:                                      # each undirected edge once, all cells at a time
         nb = cells + d
         inside = (nb >= 0).all(1) & (nb < free.shape).all(1)
         u, v = cells[inside], nb[inside]
