@@ -48,6 +48,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs.symmetry import FRAMES, IDENTITY, FramedAgent, frame_named
 from policy import atomic_write, load_policy
 
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
@@ -94,6 +95,12 @@ class Args:
     wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
     the plan then takes the one that keeps off the walls, which is where the ant turns over. The
     planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
+    frames: tuple[str, ...] = ("r0",)
+    """the ant's symmetries (envs/symmetry.py) to map the archive with: the policy is run through
+    each in turn ("r0": as it is; "all": the 8), a plan is made per frame, and every cell keeps the
+    route, and the frame, of the plan that reaches it at the least cost (ties: the frame whose plan
+    costs least on average). The policy reads world-frame inputs, so it walks some headings faster
+    than others, and each frame turns those fast headings elsewhere (bench/symmetry_speed.py)"""
     neighbour_radius: float = 0.0
     """m. 0: each cell is joined to its 8 neighbours (the paper's graph). > 0: also to every cell whose
     centre lies within this radius (`neighbour_offsets`), so that paths run straight instead of
@@ -270,7 +277,7 @@ class ProbeRunner:
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
          band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, contact_cost: float = 0.0,
          step_dt: float = 0.05, neighbours: list[tuple[int, int]] = NEIGHBOURS,
-         journal_path: Path | None = None, resume: bool = False, progress: bool = True) -> dict:
+         journal_path: Path | None = None, resume: bool = False, progress: bool = True, label: str = "") -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side, each
     cell joined to the cells at the grid offsets `neighbours` (default the 8 neighbours).
 
@@ -368,7 +375,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
 
     probes_run = probes_replayed = n_submitted = 0
     t0 = time.time()
-    bar = tqdm(total=nx * ny, unit="cell", desc=f"plan {layout.name}", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(total=nx * ny, unit="cell", desc=f"plan {layout.name}{label}", disable=not progress, dynamic_ncols=True)
     try:
         while True:
             popped = pop_ready()
@@ -417,6 +424,31 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             journal.close()
     return {"dist": dist, "parent": parent, "margin": m, "start": start, "probes": probes_run + probes_replayed,
             "probes_run": probes_run, "probes_replayed": probes_replayed}
+
+
+def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
+    """Per cell, the cheapest of the frames' plans {frame: plan_to_json cells}: its cell record with
+    `frame` added. Ties go to the frame with the lower mean cost over the cells it reached. Returns
+    the cells and, per frame, its plan's reached cells, mean cost and the cells it gave the merge."""
+    def mean_cost(cells):
+        d = [c["dist"] for c in cells if c["reached"]]
+        return float(np.mean(d)) if d else float("inf")
+    order = sorted(plans, key=lambda f: mean_cost(plans[f]))
+    merged, chosen = [], dict.fromkeys(plans, 0)
+    for i in range(len(plans[order[0]])):
+        best = None
+        for f in order:
+            c = plans[f][i]
+            if c["reached"] and (best is None or c["dist"] < best[1]["dist"] - 1e-9):
+                best = (f, c)
+        if best is None:
+            merged.append(dict(plans[order[0]][i], frame=None))
+            continue
+        merged.append(dict(best[1], frame=best[0]))
+        chosen[best[0]] += 1
+    summary = {f: {"reached_cells": sum(c["reached"] for c in plans[f]), "mean_cost": mean_cost(plans[f]),
+                   "chosen_cells": chosen[f]} for f in order}
+    return merged, summary
 
 
 def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
@@ -512,35 +544,51 @@ def main() -> None:
     out = Path(args.out or f"results/plan_{layout.name}.json")
     journal = Path(args.journal or f"runs/plan_{layout.name}.journal.jsonl")
     journal.parent.mkdir(parents=True, exist_ok=True)
-    if args.resume and not journal.exists():
-        raise UserError(f"--resume: no journal at {journal}")
 
     start_sims = AntGoalSims(layout, 1)
     start_sims.seed([args.seed])
     start_sims.reset()
     start_state = start_sims.get_state()[0]
 
-    runner = ProbeRunner.from_args(agent, layout, args)
+    frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
+    journals = {name: journal if len(frames) == 1 else
+                journal.with_name(journal.name.replace(".journal.jsonl", "") + f".{name}.journal.jsonl")
+                for name in frames}
+    for name in frames:
+        frame_named(name)          # an unknown name fails here, before any probe runs
+        if args.resume and not journals[name].exists():
+            raise UserError(f"--resume: no journal at {journals[name]}")
     t0 = time.time()
-    try:
-        result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
-                      edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
-                      neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
-                      journal_path=journal, resume=args.resume)
-    finally:
-        runner.close()
+    plans, probes, env_steps = {}, 0, 0
+    for name in frames:
+        framed = agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
+        runner = ProbeRunner.from_args(framed, layout, args)
+        try:
+            result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
+                          edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
+                          neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
+                          journal_path=journals[name], resume=args.resume,
+                          label="" if len(frames) == 1 else f" {name}")
+        finally:
+            runner.close()
+        plans[name] = plan_to_json(layout, result)
+        probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
     wall = time.time() - t0
-    cells = plan_to_json(layout, result)
+    cells, frame_summary = merge_frame_plans(plans)
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,
-           "probes": result["probes"], "env_steps": runner.env_steps, "wall_time_s": wall,
-           "reached_cells": n_reached, "success_radius": success_radius, "args": asdict(args)}
+           "probes": probes, "env_steps": env_steps, "wall_time_s": wall,
+           "reached_cells": n_reached, "success_radius": success_radius, "frames": frame_summary,
+           "args": asdict(args)}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(doc)))
     png = out.with_suffix(".png")
     plot_plan(layout, cells, png, f"{layout.name}: {n_reached}/{len(cells)} cells reached "
-                                  f"({args.mode}, {result['probes']} probes, {wall:.0f} s)")
-    print(f"{layout.name}: reached {n_reached}/{len(cells)} cells with {result['probes']} probes "
-          f"({runner.env_steps:,} env steps) in {wall:.0f} s -> {out}, {png}")
+                                  f"({args.mode}, {len(frames)} frame(s), {probes} probes, {wall:.0f} s)")
+    if len(frames) > 1:
+        print("frames: " + ", ".join(f"{f} {v['chosen_cells']} cells (mean cost {v['mean_cost']:.2f} m)"
+                                     for f, v in frame_summary.items()))
+    print(f"{layout.name}: reached {n_reached}/{len(cells)} cells with {probes} probes "
+          f"({env_steps:,} env steps) in {wall:.0f} s -> {out}, {png}")
 
 
 if __name__ == "__main__":

@@ -35,6 +35,7 @@ from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
 from envs.routes import follow_route, preview_points
+from envs.symmetry import IDENTITY, FramedAgent, frame_named
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
@@ -51,9 +52,11 @@ PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage 
 
 @dataclass
 class Route:
-    """A way to reach `cell`: waypoints (k, 2) in metres, the last one the cell's centre."""
+    """A way to reach `cell`: waypoints (k, 2) in metres, the last one the cell's centre, walked by
+    the policy through the ant's symmetry `frame` (envs/symmetry.py; "r0": the policy as it is)."""
     cell: tuple[int, int]
     waypoints: np.ndarray
+    frame: str = IDENTITY
 
 
 # Intermediate waypoints are passed within 0.5 m rather than the planner's 0.3: a waypoint beside a
@@ -129,6 +132,7 @@ class RouteController:
                              for w in (self.routes[u].waypoints for u in units)])
         self.last = np.array([len(self.routes[u].waypoints) - 1 for u in units])
         self.wp_i = np.zeros(len(units), dtype=int)
+        self.frame = np.array([self.routes[u].frame for u in units])
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         xy = sims.xy(a)
@@ -138,15 +142,26 @@ class RouteController:
         obs = sims.observe(a)
         if self.agent.preview:
             obs = np.concatenate([obs, preview_points(self.wps[a], goal_i, self.last[a]) - xy], axis=1)
-        if self.route_actions == "mean":
-            return self.agent.act(obs)
-        noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
-        noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
-        return self.agent.act(obs, noise=noise)
+        noise = None
+        if self.route_actions == "sample":
+            noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
+            noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
+        return act_in_frames(self.agent, obs, self.frame[a], noise)
 
     def goal_points(self, a: np.ndarray, xy: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
         """The goals (n, 2), m, handed to envs `a` at torsos `xy`: their routes' waypoints `goal_i`."""
         return self.wps[a, goal_i]
+
+
+def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
+    """The policy's actions (n, 8) for observations (n, d), each row through its symmetry `frames[i]`
+    (a frame name); the mean action, or mean + std * `noise` (n, 8)."""
+    out = np.empty((len(obs), ACT_DIM))
+    for name in np.unique(frames):
+        rows = frames == name
+        framed = agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
+        out[rows] = framed.act(obs[rows], noise=None if noise is None else noise[rows])
+    return out
 
 
 def episode_seed(seed: int, unit: int, k: int, shared_noise: bool) -> int:
@@ -312,7 +327,8 @@ def route_legs(start, waypoints: np.ndarray) -> np.ndarray:
 
 
 def routes_from_plan(plan: dict) -> list[Route]:
-    return [Route(tuple(c["index"]), route_waypoints(c["path"])) for c in plan["cells"] if c["reached"]]
+    return [Route(tuple(c["index"]), route_waypoints(c["path"]), c.get("frame", IDENTITY))
+            for c in plan["cells"] if c["reached"]]
 
 
 def sample_routes(routes: list[Route], n: int, seed: int = 0) -> list[Route]:

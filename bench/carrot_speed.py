@@ -42,14 +42,16 @@ class Args:
     out: str = "bench/results/carrot_speed.json"
 
 
-def carrot_run(agent, distance: float, ants: int, steps: int, seed: int) -> tuple[np.ndarray, float]:
+def carrot_run(agent, distance: float, ants: int, steps: int, seed: int,
+               headings: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Progress (steps, ants) in m along each ant's heading with the goal kept `distance` m ahead,
-    NaN from the step an ant falls; and the control step (s)."""
+    NaN from the step an ant falls; and the control step (s). The headings (ants,), radians, are
+    drawn uniformly from `seed` unless given."""
     sims = AntGoalSims(load_layout("ant_open"), ants, success_radius=0.3, max_episode_steps=steps + 1, nthread=2)
     try:
         sims.seed(np.arange(ants) + seed * ants)
         sims.reset()
-        angle = np.random.default_rng(seed).uniform(0, 2 * np.pi, ants)
+        angle = np.random.default_rng(seed).uniform(0, 2 * np.pi, ants) if headings is None else headings
         heading = np.stack([np.cos(angle), np.sin(angle)], 1)
         origin = sims.xy().copy()
         alive = np.ones(ants, dtype=bool)

@@ -161,6 +161,41 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     assert "training goal radius" not in r.stderr
 
 
+def test_planner_maps_with_several_frames_and_the_evaluator_walks_each_cell_in_its_own(tiny_plan, tmp_path):
+    d, ckpt = tiny_plan
+    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
+             "--frames", "r0", "mr90", "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "j.r0.journal.jsonl").exists() and (tmp_path / "j.mr90.journal.jsonl").exists()
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert set(plan["frames"]) == {"r0", "mr90"}
+    reached = [c for c in plan["cells"] if c["reached"]]
+    assert sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached) >= 1
+    assert {c["frame"] for c in reached} <= {"r0", "mr90"}
+    assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
+    r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
+             str(tmp_path / "m.json"), "--figures", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+
+
+def test_each_route_is_walked_through_its_frame():
+    from envs.symmetry import frame_named
+
+    class Affine:          # a stand-in policy whose action depends on every input
+        preview = False
+        w = np.random.default_rng(0).normal(size=(29, 8))
+
+        def act(self, obs, deterministic=True, noise=None):
+            return np.tanh(obs @ self.w) + (0 if noise is None else noise)
+
+    obs = np.random.default_rng(1).normal(size=(4, 29))
+    frames = np.array(["r0", "mr90", "r0", "r270"])
+    out = ec.act_in_frames(Affine(), obs, frames)
+    for i, name in enumerate(frames):
+        f = frame_named(name)
+        np.testing.assert_allclose(out[i], f.action_back(Affine().act(f.obs(obs[i:i + 1])))[0])
+
+
 def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tmp_path):
     d, _ = tiny_plan
     r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--lookahead", "4",
@@ -176,6 +211,7 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
     (lambda d: ["eval_corrected.py", "--plan", str(d / "j.jsonl")], "corrupt"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "nope.safetensors")], "does not exist"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--env", "moon"], "unknown env"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "r45"], "unknown frame 'r45'"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan

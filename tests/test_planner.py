@@ -336,3 +336,20 @@ def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
     cells = dp.plan_to_json(layout, res)
     dp.plot_plan(layout, cells, tmp_path / "p.png", "test")
     assert (tmp_path / "p.png").stat().st_size > 5000
+
+
+def test_frames_merge_keeps_each_cells_cheapest_route():
+    def cells(dists):
+        return [{"index": [i, 0], "reached": d is not None, "dist": d, "path": [[0.0, 0.0], [float(i), 0.0]] if d else []}
+                for i, d in enumerate(dists)]
+    plans = {"r0": cells([0.0, 2.0, 5.0, None, 3.0]), "r90": cells([0.0, 1.0, 6.0, 4.0, 3.0]),
+             "mr0": cells([0.0, 9.0, 9.0, None, None])}
+    merged, summary = dp.merge_frame_plans(plans)
+    # r0 costs 2.5 on average, r90 2.8: r0 wins the ties (cells 0 and 4)
+    assert [c["frame"] for c in merged] == ["r0", "r90", "r0", "r90", "r0"]
+    assert [c["dist"] for c in merged] == [0.0, 1.0, 5.0, 4.0, 3.0]
+    assert summary["r0"]["chosen_cells"] == 3 and summary["r90"]["chosen_cells"] == 2
+    assert summary["mr0"]["chosen_cells"] == 0 and summary["mr0"]["reached_cells"] == 3
+    assert list(summary) == ["r0", "r90", "mr0"]      # ordered by mean cost
+    nowhere = dp.merge_frame_plans({"r0": cells([None]), "r90": cells([None])})[0]
+    assert not nowhere[0]["reached"] and nowhere[0]["frame"] is None

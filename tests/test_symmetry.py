@@ -1,0 +1,79 @@
+"""The ant's symmetries (envs/symmetry.py) map trajectories onto trajectories."""
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from envs import load_layout
+from envs.model import FRAME_SKIP, build_model
+from envs.symmetry import FRAMES, Frame, FramedAgent
+
+
+def _state_obs(d: mujoco.MjData, goal: np.ndarray) -> np.ndarray:
+    return np.concatenate([goal - d.qpos[:2], d.qpos[2:], d.qvel])[None]
+
+
+def _moving_ant(model, rng) -> mujoco.MjData:
+    d = mujoco.MjData(model)
+    mujoco.mj_resetData(model, d)
+    d.qpos[7:] += rng.uniform(-0.1, 0.1, 8)
+    for _ in range(30):        # walk it into a tilted, spinning state with random torques
+        d.ctrl[:] = rng.uniform(-1, 1, 8)
+        mujoco.mj_step(model, d, nstep=FRAME_SKIP)
+    return d
+
+
+def _transformed(model, d: mujoco.MjData, frame: Frame) -> mujoco.MjData:
+    """The same state seen through `frame` (position about the origin), as MjData."""
+    e = mujoco.MjData(model)
+    obs = frame.obs(_state_obs(d, np.zeros(2)))[0]     # goal at the origin: obs[:2] = -xy'
+    e.qpos[:2] = -obs[:2]
+    e.qpos[2:] = obs[2:15]
+    e.qvel[:] = obs[15:29]
+    mujoco.mj_forward(model, e)
+    return e
+
+
+@pytest.mark.parametrize("frame", FRAMES, ids=lambda f: f.name)
+def test_a_symmetry_maps_the_physics_onto_itself(frame):
+    """Stepping the transformed ant with the transformed actions gives the transformed next state."""
+    model = build_model(load_layout("ant_open"))
+    rng = np.random.default_rng(3)
+    d = _moving_ant(model, rng)
+    e = _transformed(model, d, frame)
+    goal = np.array([1.5, -0.7])
+    for _ in range(3):
+        a_frame = rng.uniform(-1, 1, (1, 8))
+        d.ctrl[:] = frame.action_back(a_frame)[0]
+        e.ctrl[:] = a_frame[0]
+        mujoco.mj_step(model, d, nstep=FRAME_SKIP)
+        mujoco.mj_step(model, e, nstep=FRAME_SKIP)
+        seen = frame.obs(_state_obs(d, goal))
+        goal_frame = -frame.obs(_state_obs(d, np.zeros(2)))[0, :2] + seen[0, :2]
+        np.testing.assert_allclose(seen, _state_obs(e, goal_frame), atol=1e-6)
+
+
+def test_frames_compose_to_the_identity_and_act_through_the_policy():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(5, 29))
+    obs[:, 3:7] /= np.linalg.norm(obs[:, 3:7], axis=1, keepdims=True)
+    a = rng.uniform(-1, 1, (5, 8))
+    quarter = Frame(1)
+    x, b = obs, a
+    for _ in range(4):
+        x, b = quarter.obs(x), quarter.action_back(b)
+    np.testing.assert_allclose(x, obs, atol=1e-12)
+    np.testing.assert_allclose(b, a, atol=1e-12)
+    mirror = Frame(0, True)
+    np.testing.assert_allclose(mirror.obs(mirror.obs(obs)), obs, atol=1e-12)
+    assert len({f.name for f in FRAMES}) == 8
+
+    class Echo:            # a stand-in policy: the action is the observation's joint angles
+        preview = False
+
+        def act(self, o, deterministic=True, noise=None):
+            return o[:, 7:15].copy()
+
+    framed = FramedAgent(Echo(), Frame(0))
+    np.testing.assert_allclose(framed.act(obs), obs[:, 7:15])
