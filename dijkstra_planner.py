@@ -25,6 +25,12 @@ mazes"), make the plan one the ant can follow from any start:
   turn the ant over"); a touch in a probe marks an edge where that can happen, and the plan goes
   around it where a way keeps off the walls. The planner learns of a wall only by touching it.
 
+The ant's symmetries (`frames`, default all 8): the ant's body is the same after a quarter turn
+or a mirror image, but the policy, which reads world-frame inputs, walks some headings faster than
+others. Run through each symmetry (envs/symmetry.py) it is another controller with the same
+network; the planner maps the archive with each and every cell keeps the route, and the frame,
+of the plan that reaches it at the least cost, which the evaluator then walks in that frame.
+
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
 ended ones free, so hundreds of probes run together; frontier mode pops every node within `band`
@@ -95,7 +101,7 @@ class Args:
     wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
     the plan then takes the one that keeps off the walls, which is where the ant turns over. The
     planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
-    frames: tuple[str, ...] = ("r0",)
+    frames: tuple[str, ...] = ("all",)
     """the ant's symmetries (envs/symmetry.py) to map the archive with: the policy is run through
     each in turn ("r0": as it is; "all": the 8), a plan is made per frame, and every cell keeps the
     route, and the frame, of the plan that reaches it at the least cost (ties: the frame whose plan
