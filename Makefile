@@ -31,7 +31,7 @@ report: $(STAMP)
 
 reproduce: $(STAMP)
 	$(BIN)/python dijkstra_planner.py --env ant_trap
-	$(BIN)/python dijkstra_planner.py --env ant_maze
+	$(BIN)/python dijkstra_planner.py --env ant_maze --frames r0   # the frames cost the maze 4.4 points (README, "The planner")
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
 	$(BIN)/python report.py
