@@ -30,8 +30,8 @@ report: $(STAMP)
 	$(BIN)/python report.py
 
 reproduce: $(STAMP)
-	$(BIN)/python dijkstra_planner.py --env ant_trap
-	$(BIN)/python dijkstra_planner.py --env ant_maze --frames r0   # the frames cost the maze 4.4 points (README, "The planner")
+	$(BIN)/python dijkstra_planner.py --env ant_trap --frames all   # the ant's 8 symmetries (README, "The planner")
+	$(BIN)/python dijkstra_planner.py --env ant_maze
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 5
 	$(BIN)/python report.py

@@ -23,7 +23,8 @@ if __name__ == "__main__":
         run("ppo_goal.py", "--total-timesteps", "200000", "--run-name", "demo", "--runs-dir", str(OUT),
             "--eval-every", "100000")
         sys.exit(0)
-    run("dijkstra_planner.py", "--ckpt", str(CKPT), "--env", "ant_trap", "--out", str(OUT / "plan_ant_trap.json"),
+    run("dijkstra_planner.py", "--ckpt", str(CKPT), "--env", "ant_trap", "--frames", "all",
+        "--out", str(OUT / "plan_ant_trap.json"),
         "--journal", str(OUT / "plan_ant_trap.journal.jsonl"))
     run("eval_corrected.py", "--plan", str(OUT / "plan_ant_trap.json"), "--num-evals", "5",
         "--out", str(OUT / "corrected_metrics.json"), "--figures", str(OUT))

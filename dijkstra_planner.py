@@ -25,11 +25,13 @@ mazes"), make the plan one the ant can follow from any start:
   turn the ant over"); a touch in a probe marks an edge where that can happen, and the plan goes
   around it where a way keeps off the walls. The planner learns of a wall only by touching it.
 
-The ant's symmetries (`frames`, default all 8): the ant's body is the same after a quarter turn
-or a mirror image, but the policy, which reads world-frame inputs, walks some headings faster than
-others. Run through each symmetry (envs/symmetry.py) it is another controller with the same
-network; the planner maps the archive with each and every cell keeps the route, and the frame,
-of the plan that reaches it at the least cost, which the evaluator then walks in that frame.
+The ant's symmetries (`--frames all`; the default, r0, is the policy as it is): the ant's body is
+the same after a quarter turn or a mirror image, but the policy, which reads world-frame inputs,
+walks some headings faster than others. Run through each symmetry (envs/symmetry.py) it is another
+controller with the same network; the planner maps the archive with each and every cell keeps
+the route, and the frame, of the plan that reaches it at the least cost, which the evaluator then
+walks in that frame. It lifts AntTrap, whose cells count only if reached within 250 steps, and
+lowers AntMaze, whose 3000-step episodes are mostly spent holding the final cell (README).
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -101,12 +103,13 @@ class Args:
     wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
     the plan then takes the one that keeps off the walls, which is where the ant turns over. The
     planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
-    frames: tuple[str, ...] = ("all",)
+    frames: tuple[str, ...] = ("r0",)
     """the ant's symmetries (envs/symmetry.py) to map the archive with: the policy is run through
     each in turn ("r0": as it is; "all": the 8), a plan is made per frame, and every cell keeps the
     route, and the frame, of the plan that reaches it at the least cost (ties: the frame whose plan
     costs least on average). The policy reads world-frame inputs, so it walks some headings faster
-    than others, and each frame turns those fast headings elsewhere (bench/symmetry_speed.py)"""
+    than others, and each frame turns those fast headings elsewhere (bench/symmetry_speed.py).
+    "all" lifts AntTrap (`make reproduce` uses it there) and costs AntMaze (README, "The planner")"""
     neighbour_radius: float = 0.0
     """m. 0: each cell is joined to its 8 neighbours (the paper's graph). > 0: also to every cell whose
     centre lies within this radius (`neighbour_offsets`), so that paths run straight instead of

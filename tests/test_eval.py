@@ -131,7 +131,7 @@ def tiny_plan(tmp_path_factory):
     d = tmp_path_factory.mktemp("plan")
     ckpt = d / "p.safetensors"
     save_policy(ckpt, Agent(), {"env": "ant_open", "goal_radius": 3.0, "success_radius": 0.5})
-    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3", "--frames", "r0",
+    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
              "--out", str(d / "plan.json"), "--journal", str(d / "j.jsonl"))
     assert r.returncode == 0, r.stderr
     return d, ckpt
