@@ -56,7 +56,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.symmetry import FRAMES, IDENTITY, FramedAgent, frame_named
+from envs.symmetry import FRAMES, frame_named, in_frame
 from policy import atomic_write, load_policy
 
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
@@ -570,8 +570,7 @@ def main() -> None:
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
     for name in frames:
-        framed = agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
-        runner = ProbeRunner.from_args(framed, layout, args)
+        runner = ProbeRunner.from_args(in_frame(agent, name), layout, args)
         try:
             result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
                           edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,

@@ -35,7 +35,7 @@ from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
 from envs.routes import follow_route, preview_points
-from envs.symmetry import IDENTITY, FramedAgent, frame_named
+from envs.symmetry import IDENTITY, in_frame
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
@@ -159,8 +159,7 @@ def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray 
     out = np.empty((len(obs), ACT_DIM))
     for name in np.unique(frames):
         rows = frames == name
-        framed = agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
-        out[rows] = framed.act(obs[rows], noise=None if noise is None else noise[rows])
+        out[rows] = in_frame(agent, name).act(obs[rows], noise=None if noise is None else noise[rows])
     return out
 
 
@@ -326,9 +325,13 @@ def route_legs(start, waypoints: np.ndarray) -> np.ndarray:
     return np.linalg.norm(np.diff(np.vstack([start, waypoints]), axis=0), axis=1)
 
 
+def route_of_cell(cell: dict) -> Route:
+    """The route to a reached cell of a plan (`dijkstra_planner.plan_to_json`), in its frame."""
+    return Route(tuple(cell["index"]), route_waypoints(cell["path"]), cell.get("frame", IDENTITY))
+
+
 def routes_from_plan(plan: dict) -> list[Route]:
-    return [Route(tuple(c["index"]), route_waypoints(c["path"]), c.get("frame", IDENTITY))
-            for c in plan["cells"] if c["reached"]]
+    return [route_of_cell(c) for c in plan["cells"] if c["reached"]]
 
 
 def sample_routes(routes: list[Route], n: int, seed: int = 0) -> list[Route]:

@@ -21,8 +21,7 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from envs.symmetry import IDENTITY  # noqa: E402
-from eval_corrected import Route, evaluate_routes, open_plan, route_legs, route_waypoints, sample_routes  # noqa: E402
+from eval_corrected import evaluate_routes, open_plan, route_legs, route_of_cell, sample_routes  # noqa: E402
 from goal_reaching import evaluate_goal_reaching  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -45,7 +44,7 @@ def main() -> None:
     torch.set_num_threads(1)
     opened = open_plan(args.plan, args.ckpt)
     layout, agent, radius = opened.layout, opened.agent, opened.success_radius
-    cands = [Route(tuple(c["index"]), route_waypoints(c["path"]), c.get("frame", IDENTITY)) for c in opened.plan["cells"]
+    cands = [route_of_cell(c) for c in opened.plan["cells"]
              if c["reached"] and len(c["path"]) >= args.min_cells and c["dist"] <= 12.0]
     routes = sample_routes(cands, args.routes)
     length = np.array([route_legs(layout.start, r.waypoints).sum() for r in routes])

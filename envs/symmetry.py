@@ -153,3 +153,8 @@ class FramedAgent:
 
     def act(self, obs: np.ndarray, deterministic: bool = True, noise: np.ndarray | None = None) -> np.ndarray:
         return self.frame.action_back(self.agent.act(self.frame.obs(obs), deterministic, noise))
+
+
+def in_frame(agent, name: str):
+    """`agent` run through the frame called `name` (a `FramedAgent`); the agent itself for r0."""
+    return agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
