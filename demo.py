@@ -1,4 +1,4 @@
-"""`make demo`: the shipped policy maps AntTrap with Dijkstra and scores the plan (a few minutes).
+"""`make demo`: the shipped policy maps AntTrap with Dijkstra and scores the plan (about 8 minutes on 2 cores).
 
 Writes to runs/demo/ (never over the committed results/). The full table: `make reproduce`.
 """
@@ -23,7 +23,7 @@ if __name__ == "__main__":
         run("ppo_goal.py", "--total-timesteps", "200000", "--run-name", "demo", "--runs-dir", str(OUT),
             "--eval-every", "100000")
         sys.exit(0)
-    run("dijkstra_planner.py", "--ckpt", str(CKPT), "--env", "ant_trap", "--frames", "all",
+    run("dijkstra_planner.py", "--ckpt", str(CKPT), "--env", "ant_trap", "--frames", "all", "--route-trials", "2",
         "--out", str(OUT / "plan_ant_trap.json"),
         "--journal", str(OUT / "plan_ant_trap.journal.jsonl"))
     run("eval_corrected.py", "--plan", str(OUT / "plan_ant_trap.json"), "--num-evals", "5",

@@ -32,6 +32,10 @@ controller with the same network; the planner maps the archive with each and eve
 the route, and the frame, of the plan that reaches it at the least cost, which the evaluator then
 walks in that frame. It lifts AntTrap, whose cells count only if reached within 250 steps, and
 lowers AntMaze, whose 3000-step episodes are mostly spent holding the final cell (README).
+With `--route-trials K` the choice among the frames is made by walking instead: every cell's route
+in every frame is walked K times from the start, as the evaluator walks it, and the cell keeps the
+frame whose walks ended inside it most often, then arrived soonest. A route's edges are probed one
+at a time, from states saved along the way; a walk measures the whole route within one episode.
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -42,6 +46,7 @@ Probe results are journaled (runs/plan_<env>.journal.jsonl); `--resume` replays 
 from __future__ import annotations
 
 import base64
+import dataclasses
 import heapq
 import json
 import time
@@ -59,6 +64,7 @@ from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.symmetry import FRAMES, frame_named, in_frame
 from policy import atomic_write, load_policy
 
+ROUTE_TRIAL_SEED = 1_000_003   # + the plan's seed: reset noise of the route trials (the evaluator's is its --seed, 0)
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
 
@@ -110,6 +116,14 @@ class Args:
     costs least on average). The policy reads world-frame inputs, so it walks some headings faster
     than others, and each frame turns those fast headings elsewhere (bench/symmetry_speed.py).
     "all" lifts AntTrap (`make reproduce` uses it there) and costs AntMaze (README, "The planner")"""
+    route_trials: int = 0
+    """with several frames: walk every cell's route, in each frame whose plan reached the cell, this
+    many times from the start by the evaluator's rule (`eval_corrected.evaluate_routes`, reset noise
+    from a seed stream of the planner's own, never the evaluator's), and keep per cell the frame whose
+    walks ended inside the cell most often, then arrived soonest (`choose_by_route_trials`). Edge costs
+    add up a route's probes one edge at a time; these walks measure what a cell's score needs, the
+    whole route within one episode, and they catch the routes where the ant turns over on the way.
+    0: keep the cheapest frame's route (`merge_frame_plans`)"""
     neighbour_radius: float = 0.0
     """m. 0: each cell is joined to its 8 neighbours (the paper's graph). > 0: also to every cell whose
     centre lies within this radius (`neighbour_offsets`), so that paths run straight instead of
@@ -460,6 +474,47 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
     return merged, summary
 
 
+def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
+                      seed: int = 0, progress: bool = True) -> dict[str, dict]:
+    """Walk each frame's route to each cell it reached `trials` times from the start, as the evaluator
+    does (its look-ahead, the final cell held to the episode's end). Returns {frame: {"in_cell",
+    "arrival", "error"}}, arrays (n_cells,) over the plan's cell list: walks that ended inside the
+    cell, the mean first step within `success_radius` of its centre (a walk that never got there
+    counts the episode length), and the mean final distance (m) to the centre; NaN where the frame's
+    plan did not reach the cell."""
+    from eval_corrected import evaluate_routes, route_of_cell
+    units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells) if c["reached"]]
+    routes = [dataclasses.replace(route_of_cell(plans[f][i]), frame=f) for f, i in units]
+    res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius,
+                          seed=ROUTE_TRIAL_SEED + seed, progress=progress)
+    T = layout.episode_length
+    out = {f: {k: np.full(len(cells), np.nan) for k in ("in_cell", "arrival", "error")} for f, cells in plans.items()}
+    for (f, i), r, xy, arrival in zip(units, routes, res["final_xy"], res["arrival"]):
+        cell = np.array(r.cell)
+        out[f]["in_cell"][i] = sum(np.array_equal(layout.cell_of(p), cell) for p in xy)
+        out[f]["arrival"][i] = np.where(arrival >= 0, arrival, T).mean()
+        out[f]["error"][i] = np.linalg.norm(xy - layout.cell_center(r.cell), axis=1).mean()
+    return out
+
+
+def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict]) -> tuple[list[dict], dict]:
+    """Per cell, the route of the frame whose walks (`walk_frame_routes`) ended inside the cell most
+    often; ties go to the sooner mean arrival, then to the smaller final distance, then to the
+    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's three numbers)."""
+    merged, _ = merge_frame_plans(plans)
+    chosen = dict.fromkeys(plans, 0)
+    for i, cell in enumerate(merged):
+        options = [f for f in plans if plans[f][i]["reached"]]
+        if not options:
+            continue
+        best = min(options, key=lambda f: (-walks[f]["in_cell"][i], walks[f]["arrival"][i], walks[f]["error"][i],
+                                           plans[f][i]["dist"]))
+        merged[i] = dict(plans[best][i], frame=best,
+                         route_trials={k: float(walks[best][k][i]) for k in ("in_cell", "arrival", "error")})
+        chosen[best] += 1
+    return merged, chosen
+
+
 def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     """dist (nx, ny) and parent (nx, ny, 2) of the archive cells alone."""
     m, (nx, ny) = result["margin"], layout.resolution
@@ -546,6 +601,10 @@ def main() -> None:
                                                       args.neighbour_radius) < 0:
         raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
                         "--edge-speed, --contact-cost and --neighbour-radius non-negative")
+    if args.route_trials < 0:
+        raise UserError(f"--route-trials must be 0 or more, got {args.route_trials}")
+    if args.route_trials and len(args.frames) < 2 and "all" not in args.frames:
+        raise UserError("--route-trials chooses among the frames' routes: give two frames or more (--frames all)")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -581,13 +640,25 @@ def main() -> None:
             runner.close()
         plans[name] = plan_to_json(layout, result)
         probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
-    wall = time.time() - t0
     cells, frame_summary = merge_frame_plans(plans)
+    route_trials = None
+    if args.route_trials and len(frames) > 1:
+        t1 = time.time()
+        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, args.seed)
+        cells, chosen = choose_by_route_trials(plans, walks)
+        for f, n in chosen.items():
+            frame_summary[f]["chosen_cells"] = n
+        walked = [c["route_trials"]["in_cell"] for c in cells if c.get("route_trials")]
+        route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
+                        "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,
+                        "cells_ended_inside_every_walk": int(sum(n == args.route_trials for n in walked)),
+                        "wall_time_s": time.time() - t1}
+    wall = time.time() - t0
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,
            "probes": probes, "env_steps": env_steps, "wall_time_s": wall,
            "reached_cells": n_reached, "success_radius": success_radius, "frames": frame_summary,
-           "args": asdict(args)}
+           **({"route_trials": route_trials} if route_trials else {}), "args": asdict(args)}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(doc)))
     png = out.with_suffix(".png")
     plot_plan(layout, cells, png, f"{layout.name}: {n_reached}/{len(cells)} cells reached "
@@ -595,6 +666,9 @@ def main() -> None:
     if len(frames) > 1:
         print("frames: " + ", ".join(f"{f} {v['chosen_cells']} cells (mean cost {v['mean_cost']:.2f} m)"
                                      for f, v in frame_summary.items()))
+    if route_trials:
+        print(f"route trials: {route_trials['episodes']:,} walks in {route_trials['wall_time_s']:.0f} s; "
+              f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all {args.route_trials}")
     print(f"{layout.name}: reached {n_reached}/{len(cells)} cells with {probes} probes "
           f"({env_steps:,} env steps) in {wall:.0f} s -> {out}, {png}")
 

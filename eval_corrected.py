@@ -40,6 +40,9 @@ from envs.reward import torso_up
 from policy import atomic_write, load_policy
 
 METHOD = "GCRL + Dijkstra"
+# The same episodes scored over the cells the planner's own walks got into (`dijkstra_planner.py
+# --route-trials`): the archive the planner can vouch for within one episode.
+WALKED_METHOD = "GCRL + Dijkstra, walked cells"
 PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage %, best, DEM)
     "ant_trap": {"GCRL + Dijkstra": (4.48, 42.93, 1090, 0.39), "DCG-ME (Archive)": (3.43, 39.14, 1007, 3.54),
                  "DCG-ME (Policy)": (1.43, 20.41, 871, 16.57), "PGA-ME": (1.57, 22.11, 1007, 14.72),
@@ -463,6 +466,15 @@ def plan_units(args: Args):
              "route_actions": args.route_actions, "hold_radius": args.hold_radius})
 
 
+def walked_routes(plan: dict) -> np.ndarray | None:
+    """(n_routes,) bool over `routes_from_plan(plan)`: the cells whose planner walks
+    (`dijkstra_planner.py --route-trials`) ended inside them at least once; None for a plan without them."""
+    reached = [c for c in plan["cells"] if c["reached"]]
+    if not reached or not all("route_trials" in c for c in reached):
+        return None
+    return np.array([c["route_trials"]["in_cell"] > 0 for c in reached])
+
+
 def archive_units(args: Args):
     """The same for a baseline's archive: every elite is one unit, its target the centre of its cell."""
     from baselines.elites import EliteController, archive_policies, load_archive
@@ -491,12 +503,18 @@ def main() -> None:
                          nthread=args.nthread)
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
-    row = {**metrics, "num_evals": args.num_evals, "aggregate": args.aggregate,
-           "episode_length": layout.episode_length, **source, "wall_time_s": wall,
-           "reset_noise": "shared" if args.shared_noise else "independent"}
+    common = {"num_evals": args.num_evals, "aggregate": args.aggregate, "episode_length": layout.episode_length,
+              **source, "wall_time_s": wall, "reset_noise": "shared" if args.shared_noise else "independent"}
+    row = {**metrics, **common}
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
     table.setdefault(layout.name, {})[method] = row
+    table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
+    walked = walked_routes(load_plan(args.plan)) if method == METHOD else None
+    if walked is not None:
+        sub = {k: v[walked] for k, v in res.items() if isinstance(v, np.ndarray)}
+        walked_metrics, _, _ = corrected_metrics(layout, [c for c, w in zip(cells, walked) if w], sub, args.aggregate)
+        table[layout.name][WALKED_METHOD] = {**walked_metrics, **common}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
     tag = layout.name if method == METHOD else f"{layout.name}_{method.lower().replace('-', '_')}"

@@ -164,7 +164,8 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
 def test_planner_maps_with_several_frames_and_the_evaluator_walks_each_cell_in_its_own(tiny_plan, tmp_path):
     d, ckpt = tiny_plan
     r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--frames", "r0", "mr90", "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
+             "--frames", "r0", "mr90", "--route-trials", "2", "--out", str(tmp_path / "plan.json"),
+             "--journal", str(tmp_path / "j.journal.jsonl"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "j.r0.journal.jsonl").exists() and (tmp_path / "j.mr90.journal.jsonl").exists()
     plan = json.loads((tmp_path / "plan.json").read_text())
@@ -172,10 +173,19 @@ def test_planner_maps_with_several_frames_and_the_evaluator_walks_each_cell_in_i
     reached = [c for c in plan["cells"] if c["reached"]]
     assert sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached) >= 1
     assert {c["frame"] for c in reached} <= {"r0", "mr90"}
+    # every reached cell was walked twice in each frame that reached it, and keeps its walks' record
+    assert plan["route_trials"]["trials"] == 2 and plan["route_trials"]["episodes"] >= 2 * len(reached)
+    for c in reached:
+        t = c["route_trials"]
+        assert 0 <= t["in_cell"] <= 2 and 0 <= t["arrival"] <= 250 and t["error"] >= 0
     assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
     r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
              str(tmp_path / "m.json"), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
+    rows = json.loads((tmp_path / "m.json").read_text())["ant_trap"]
+    walked = sum(c["route_trials"]["in_cell"] > 0 for c in reached)
+    assert rows[ec.METHOD]["evaluated_cells"] == len(reached)
+    assert rows[ec.WALKED_METHOD]["evaluated_cells"] == walked
 
 
 def test_each_route_is_walked_through_its_frame():
@@ -212,6 +222,7 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "nope.safetensors")], "does not exist"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--env", "moon"], "unknown env"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "r45"], "unknown frame 'r45'"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--route-trials", "2"], "give two frames or more"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan
