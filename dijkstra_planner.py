@@ -64,6 +64,7 @@ from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.symmetry import FRAMES, frame_named, in_frame
 from policy import atomic_write, load_policy
 
+WALK_STATS = ("in_cell", "arrival", "error", "upset")     # what `walk_frame_routes` measures per route
 ROUTE_TRIAL_SEED = 1_000_003   # + the plan's seed: reset noise of the route trials (the evaluator's is its --seed, 0)
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
@@ -478,22 +479,24 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
                       seed: int = 0, progress: bool = True) -> dict[str, dict]:
     """Walk each frame's route to each cell it reached `trials` times from the start, as the evaluator
     does (its look-ahead, the final cell held to the episode's end). Returns {frame: {"in_cell",
-    "arrival", "error"}}, arrays (n_cells,) over the plan's cell list: walks that ended inside the
-    cell, the mean first step within `success_radius` of its centre (a walk that never got there
-    counts the episode length), and the mean final distance (m) to the centre; NaN where the frame's
-    plan did not reach the cell."""
+    "arrival", "error", "upset"}}, arrays (n_cells,) over the plan's cell list: walks that ended inside
+    the cell, the mean first step within `success_radius` of its centre (a walk that never got there
+    counts the episode length), the mean final distance (m) to the centre, and walks that fell or
+    ended on the ant's back; NaN where the frame's plan did not reach the cell."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells) if c["reached"]]
     routes = [dataclasses.replace(route_of_cell(plans[f][i]), frame=f) for f, i in units]
     res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius,
                           seed=ROUTE_TRIAL_SEED + seed, progress=progress)
     T = layout.episode_length
-    out = {f: {k: np.full(len(cells), np.nan) for k in ("in_cell", "arrival", "error")} for f, cells in plans.items()}
-    for (f, i), r, xy, arrival in zip(units, routes, res["final_xy"], res["arrival"]):
-        cell = np.array(r.cell)
+    out = {f: {k: np.full(len(cells), np.nan) for k in WALK_STATS} for f, cells in plans.items()}
+    upset = res["fell"] | res["flipped"]
+    for u, ((f, i), r) in enumerate(zip(units, routes)):
+        xy, cell = res["final_xy"][u], np.array(r.cell)
         out[f]["in_cell"][i] = sum(np.array_equal(layout.cell_of(p), cell) for p in xy)
-        out[f]["arrival"][i] = np.where(arrival >= 0, arrival, T).mean()
+        out[f]["arrival"][i] = np.where(res["arrival"][u] >= 0, res["arrival"][u], T).mean()
         out[f]["error"][i] = np.linalg.norm(xy - layout.cell_center(r.cell), axis=1).mean()
+        out[f]["upset"][i] = upset[u].sum()
     return out
 
 
@@ -510,7 +513,7 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict])
         best = min(options, key=lambda f: (-walks[f]["in_cell"][i], walks[f]["arrival"][i], walks[f]["error"][i],
                                            plans[f][i]["dist"]))
         merged[i] = dict(plans[best][i], frame=best,
-                         route_trials={k: float(walks[best][k][i]) for k in ("in_cell", "arrival", "error")})
+                         route_trials={k: float(walks[best][k][i]) for k in WALK_STATS if k in walks[best]})
         chosen[best] += 1
     return merged, chosen
 
@@ -647,7 +650,9 @@ def main() -> None:
         walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, args.seed)
         cells, chosen = choose_by_route_trials(plans, walks)
         for f, n in chosen.items():
-            frame_summary[f]["chosen_cells"] = n
+            upset = walks[f]["upset"]
+            frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(upset) / max(
+                args.route_trials * np.isfinite(upset).sum(), 1)))
         walked = [c["route_trials"]["in_cell"] for c in cells if c.get("route_trials")]
         route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
                         "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,
@@ -668,7 +673,8 @@ def main() -> None:
                                      for f, v in frame_summary.items()))
     if route_trials:
         print(f"route trials: {route_trials['episodes']:,} walks in {route_trials['wall_time_s']:.0f} s; "
-              f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all {args.route_trials}")
+              f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all {args.route_trials}; "
+              "walks that fell or turned over: " + ", ".join(f"{f} {v['walks_upset']:.1%}" for f, v in frame_summary.items()))
     print(f"{layout.name}: reached {n_reached}/{len(cells)} cells with {probes} probes "
           f"({env_steps:,} env steps) in {wall:.0f} s -> {out}, {png}")
 

@@ -509,8 +509,10 @@ def main() -> None:
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
     table.setdefault(layout.name, {})[method] = row
-    table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
-    walked = walked_routes(load_plan(args.plan)) if method == METHOD else None
+    walked = None
+    if method == METHOD:
+        table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
+        walked = walked_routes(load_plan(args.plan))
     if walked is not None:
         sub = {k: v[walked] for k, v in res.items() if isinstance(v, np.ndarray)}
         walked_metrics, _, _ = corrected_metrics(layout, [c for c, w in zip(cells, walked) if w], sub, args.aggregate)

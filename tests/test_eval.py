@@ -175,9 +175,10 @@ def test_planner_maps_with_several_frames_and_the_evaluator_walks_each_cell_in_i
     assert {c["frame"] for c in reached} <= {"r0", "mr90"}
     # every reached cell was walked twice in each frame that reached it, and keeps its walks' record
     assert plan["route_trials"]["trials"] == 2 and plan["route_trials"]["episodes"] >= 2 * len(reached)
+    assert all(0 <= v["walks_upset"] <= 1 for v in plan["frames"].values())
     for c in reached:
         t = c["route_trials"]
-        assert 0 <= t["in_cell"] <= 2 and 0 <= t["arrival"] <= 250 and t["error"] >= 0
+        assert 0 <= t["in_cell"] <= 2 and 0 <= t["arrival"] <= 250 and t["error"] >= 0 and 0 <= t["upset"] <= 2
     assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
     r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
              str(tmp_path / "m.json"), "--figures", str(tmp_path))
