@@ -503,7 +503,7 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
 def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict]) -> tuple[list[dict], dict]:
     """Per cell, the route of the frame whose walks (`walk_frame_routes`) ended inside the cell most
     often; ties go to the sooner mean arrival, then to the smaller final distance, then to the
-    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's three numbers)."""
+    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's `WALK_STATS`)."""
     merged, _ = merge_frame_plans(plans)
     chosen = dict.fromkeys(plans, 0)
     for i, cell in enumerate(merged):
@@ -513,7 +513,7 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict])
         best = min(options, key=lambda f: (-walks[f]["in_cell"][i], walks[f]["arrival"][i], walks[f]["error"][i],
                                            plans[f][i]["dist"]))
         merged[i] = dict(plans[best][i], frame=best,
-                         route_trials={k: float(walks[best][k][i]) for k in WALK_STATS if k in walks[best]})
+                         route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
         chosen[best] += 1
     return merged, chosen
 
@@ -606,7 +606,8 @@ def main() -> None:
                         "--edge-speed, --contact-cost and --neighbour-radius non-negative")
     if args.route_trials < 0:
         raise UserError(f"--route-trials must be 0 or more, got {args.route_trials}")
-    if args.route_trials and len(args.frames) < 2 and "all" not in args.frames:
+    frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
+    if args.route_trials and len(frames) < 2:
         raise UserError("--route-trials chooses among the frames' routes: give two frames or more (--frames all)")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
@@ -621,7 +622,6 @@ def main() -> None:
     start_sims.reset()
     start_state = start_sims.get_state()[0]
 
-    frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
     journals = {name: journal if len(frames) == 1 else
                 journal.with_name(journal.name.replace(".journal.jsonl", "") + f".{name}.journal.jsonl")
                 for name in frames}
@@ -645,7 +645,7 @@ def main() -> None:
         probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
     cells, frame_summary = merge_frame_plans(plans)
     route_trials = None
-    if args.route_trials and len(frames) > 1:
+    if args.route_trials:
         t1 = time.time()
         walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, args.seed)
         cells, chosen = choose_by_route_trials(plans, walks)

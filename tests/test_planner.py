@@ -362,13 +362,13 @@ def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
     plans = {"r0": cells([1.0, 1.0, 1.0, 1.0, None]), "r90": cells([2.0, 2.0, 2.0, 2.0, 2.0])}
     nan = np.nan
     walks = {"r0": {"in_cell": np.array([2, 1, 2, 2, nan]), "arrival": np.array([90, 80, 120, 100, nan]),
-                    "error": np.array([0.1, 0.1, 0.1, 0.3, nan])},
+                    "error": np.array([0.1, 0.1, 0.1, 0.3, nan]), "upset": np.array([0, 1, 0, 0, nan])},
              "r90": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
-                     "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5])}}
+                     "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2])}}
     merged, chosen = dp.choose_by_route_trials(plans, walks)
     # more walks inside the cell first (cells 0, 1), then the sooner arrival (2), then the smaller
     # final distance (3); a cell only one frame reached keeps that frame's route, however it walked (4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r90", "r90", "r90"]
     assert chosen == {"r0": 1, "r90": 4}
     assert merged[0]["dist"] == 1.0 and merged[1]["dist"] == 2.0
-    assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1}
+    assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0}
