@@ -500,11 +500,13 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
     return out
 
 
-def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict]) -> tuple[list[dict], dict]:
+def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
+                           merged: list[dict]) -> tuple[list[dict], dict]:
     """Per cell, the route of the frame whose walks (`walk_frame_routes`) ended inside the cell most
     often; ties go to the sooner mean arrival, then to the smaller final distance, then to the
-    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's `WALK_STATS`)."""
-    merged, _ = merge_frame_plans(plans)
+    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's `WALK_STATS`);
+    cells no frame reached keep their record in `merged` (`merge_frame_plans`)."""
+    merged = list(merged)
     chosen = dict.fromkeys(plans, 0)
     for i, cell in enumerate(merged):
         options = [f for f in plans if plans[f][i]["reached"]]
@@ -648,7 +650,7 @@ def main() -> None:
     if args.route_trials:
         t1 = time.time()
         walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, args.seed)
-        cells, chosen = choose_by_route_trials(plans, walks)
+        cells, chosen = choose_by_route_trials(plans, walks, cells)
         for f, n in chosen.items():
             upset = walks[f]["upset"]
             frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(upset) / max(

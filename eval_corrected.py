@@ -451,7 +451,8 @@ def plot_heatmaps(layout: Layout, archive, dem_grid: np.ndarray, folder: Path, t
 
 
 def plan_units(args: Args):
-    """(method, layout, controller, cells, targets, source) of a dijkstra_planner.py plan."""
+    """(method, layout, controller, cells, targets, success radius, source, walked) of a
+    dijkstra_planner.py plan; walked is `walked_routes` of it."""
     p = open_plan(args.plan, args.ckpt)
     trained = float(p.meta.get("goal_radius", np.inf))
     if args.lookahead > trained:
@@ -463,7 +464,7 @@ def plan_units(args: Args):
                                  args.hold_radius)
     return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
             {"plan": args.plan, "ckpt": p.ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
-             "route_actions": args.route_actions, "hold_radius": args.hold_radius})
+             "route_actions": args.route_actions, "hold_radius": args.hold_radius}, walked_routes(p.plan))
 
 
 def walked_routes(plan: dict) -> np.ndarray | None:
@@ -476,7 +477,8 @@ def walked_routes(plan: dict) -> np.ndarray | None:
 
 
 def archive_units(args: Args):
-    """The same for a baseline's archive: every elite is one unit, its target the centre of its cell."""
+    """The same for a baseline's archive: every elite is one unit, its target the centre of its cell
+    (no walked cells: None)."""
     from baselines.elites import EliteController, archive_policies, load_archive
     tensors, meta = load_archive(args.archive)
     layout = layout_from_dict(meta["layout"], f"archive {args.archive}")
@@ -485,7 +487,7 @@ def archive_units(args: Args):
     controller = EliteController(archive_policies(meta), tensors["solutions"])
     return (meta["method"], layout, controller, cells, targets, layout.success_radius,
             {"archive": args.archive, "train_env_steps": meta["env_steps"], "train_wall_time_s": meta["wall_time_s"],
-             "train_iterations": meta["iteration"]})
+             "train_iterations": meta["iteration"]}, None)
 
 
 def main() -> None:
@@ -493,7 +495,7 @@ def main() -> None:
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_evals < 1:
         raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
-    method, layout, controller, cells, targets, success_radius, source = (
+    method, layout, controller, cells, targets, success_radius, source, walked = (
         archive_units(args) if args.archive else plan_units(args))
     if args.env is not None and load_layout(args.env) != layout:
         raise UserError(f"'{args.archive or args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
@@ -509,10 +511,8 @@ def main() -> None:
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
     table.setdefault(layout.name, {})[method] = row
-    walked = None
     if method == METHOD:
         table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
-        walked = walked_routes(load_plan(args.plan))
     if walked is not None:
         sub = {k: v[walked] for k, v in res.items() if isinstance(v, np.ndarray)}
         walked_metrics, _, _ = corrected_metrics(layout, [c for c, w in zip(cells, walked) if w], sub, args.aggregate)

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.routes import RouteGoals
+from envs.symmetry import FRAMES, IDENTITY, FramedVectorEnv
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
 from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy, widen
@@ -110,6 +111,9 @@ class Args:
     """with --route-goals, the policy also sees the route's point after its goal (envs/routes.py,
     `preview_points`), so it can tell a corner from the route's end; --init-from a policy without
     it adds the inputs with zero weights (policy.widen)"""
+    frames: tuple[str, ...] = ("r0",)
+    """the ant's symmetries to train in (envs/symmetry.py; "all" for the 8): env i runs through
+    frame i mod their number, as the planner and evaluator run the policy through them"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     nthread: int = 2
     """threads stepping the sims (GIL released in mj_step)"""
@@ -228,6 +232,9 @@ def main() -> None:
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
                           preview=args.route_preview)
+    frames = tuple(f.name for f in FRAMES) if args.frames == ("all",) else args.frames
+    if frames != (IDENTITY,):
+        envs = FramedVectorEnv(envs, frames)
     agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)

@@ -365,7 +365,7 @@ def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
                     "error": np.array([0.1, 0.1, 0.1, 0.3, nan]), "upset": np.array([0, 1, 0, 0, nan])},
              "r90": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
                      "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2])}}
-    merged, chosen = dp.choose_by_route_trials(plans, walks)
+    merged, chosen = dp.choose_by_route_trials(plans, walks, dp.merge_frame_plans(plans)[0])
     # more walks inside the cell first (cells 0, 1), then the sooner arrival (2), then the smaller
     # final distance (3); a cell only one frame reached keeps that frame's route, however it walked (4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r90", "r90", "r90"]

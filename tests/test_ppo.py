@@ -441,6 +441,14 @@ def test_the_route_preview_starts_as_the_source_and_a_single_goal_is_a_routes_en
         widen(seeing, seeing.hidden, preview=False)
 
 
+def test_training_in_frames_records_them_and_refuses_an_unknown_one(tmp_path, monkeypatch):
+    train(monkeypatch, tmp_path, "--run-name", "framed", "--total-timesteps", "256", "--frames", "r0", "mr90")
+    _, meta = load_policy(tmp_path / "framed" / "policy.safetensors")
+    assert meta["args"]["frames"] == ["r0", "mr90"]
+    with pytest.raises(UserError, match="unknown frame 'r45'"):
+        train(monkeypatch, tmp_path, "--run-name", "bad", "--frames", "r45")
+
+
 @pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
 def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
     with pytest.raises(UserError, match=f"{flag} must be at least 1, got 0"):

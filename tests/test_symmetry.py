@@ -7,7 +7,8 @@ import pytest
 
 from envs import load_layout
 from envs.model import FRAME_SKIP, build_model
-from envs.symmetry import FRAMES, Frame, FramedAgent
+from envs import AntGoalVectorEnv
+from envs.symmetry import FRAMES, Frame, FramedAgent, FramedVectorEnv, frame_named
 
 
 def _state_obs(d: mujoco.MjData, goal: np.ndarray) -> np.ndarray:
@@ -77,3 +78,22 @@ def test_frames_compose_to_the_identity_and_act_through_the_policy():
 
     framed = FramedAgent(Echo(), Frame(0))
     np.testing.assert_allclose(framed.act(obs), obs[:, 7:15])
+
+
+def test_a_framed_vector_env_sees_and_acts_through_each_envs_frame():
+    names = ("r0", "r90", "mr180")
+    raw, framed = AntGoalVectorEnv(6, "ant_trap", nthread=1), FramedVectorEnv(AntGoalVectorEnv(6, "ant_trap", nthread=1), names)
+    obs_raw, _ = raw.reset(seed=3)
+    obs_framed, _ = framed.reset(seed=3)
+    frames = [frame_named(names[i % 3]) for i in range(6)]
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        for i, f in enumerate(frames):        # env i's observation is its raw one through frame i mod 3
+            np.testing.assert_allclose(obs_framed[i:i + 1], f.obs(obs_raw[i:i + 1]), atol=1e-9)
+        a = rng.uniform(-1, 1, (6, 8))          # the action the policy picks in its frame ...
+        back = np.concatenate([f.action_back(a[i:i + 1]) for i, f in enumerate(frames)])
+        obs_raw, r_raw, *_ = raw.step(back)     # ... is the ant's action mapped back
+        obs_framed, r_framed, *_ = framed.step(a)
+        np.testing.assert_allclose(r_framed, r_raw)
+    assert not np.allclose(obs_framed[1], obs_raw[1])   # a turned frame does change what env 1 sees
+    raw.close(), framed.close()
