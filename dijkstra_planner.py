@@ -36,6 +36,8 @@ With `--route-trials K` the choice among the frames is made by walking instead: 
 in every frame is walked K times from the start, as the evaluator walks it, and the cell keeps the
 frame whose walks ended inside it most often, then arrived soonest. A route's edges are probed one
 at a time, from states saved along the way; a walk measures the whole route within one episode.
+`--start-seeds N` plans from N start states (reset noise) in every frame: each start's probes turn
+out differently and give another tree of routes, and the walks choose among them all.
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -46,7 +48,6 @@ Probe results are journaled (runs/plan_<env>.journal.jsonl); `--resume` replays 
 from __future__ import annotations
 
 import base64
-import dataclasses
 import heapq
 import json
 import time
@@ -125,6 +126,12 @@ class Args:
     add up a route's probes one edge at a time; these walks measure what a cell's score needs, the
     whole route within one episode, and they catch the routes where the ant turns over on the way.
     0: keep the cheapest frame's route (`merge_frame_plans`)"""
+    start_seeds: int = 1
+    """plan from this many start states, the reset noise of seeds --seed, --seed + 1, ...: each in
+    every frame (plans `<frame>@seed<s>` beside the first start's `<frame>`), and every cell keeps the
+    route of the plan that reaches it cheapest or, with --route-trials, that walks best. A probe runs
+    from the state its source cell was reached in, so another start leads to other probe outcomes
+    and another tree of routes: more routes to choose among by walking"""
     neighbour_radius: float = 0.0
     """m. 0: each cell is joined to its 8 neighbours (the paper's graph). > 0: also to every cell whose
     centre lies within this radius (`neighbour_offsets`), so that paths run straight instead of
@@ -451,9 +458,10 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
 
 
 def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
-    """Per cell, the cheapest of the frames' plans {frame: plan_to_json cells}: its cell record with
-    `frame` added. Ties go to the frame with the lower mean cost over the cells it reached. Returns
-    the cells and, per frame, its plan's reached cells, mean cost and the cells it gave the merge."""
+    """Per cell, the cheapest of the plans {label: plan_to_json cells, each with its `frame`} (one per
+    frame and start state): its cell record. Ties go to the plan with the lower mean cost over the
+    cells it reached. Returns the cells (`frame` None where no plan reached one) and, per plan, its
+    reached cells, mean cost and the cells it gave the merge."""
     def mean_cost(cells):
         d = [c["dist"] for c in cells if c["reached"]]
         return float(np.mean(d)) if d else float("inf")
@@ -468,7 +476,7 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
         if best is None:
             merged.append(dict(plans[order[0]][i], frame=None))
             continue
-        merged.append(dict(best[1], frame=best[0]))
+        merged.append(best[1])
         chosen[best[0]] += 1
     summary = {f: {"reached_cells": sum(c["reached"] for c in plans[f]), "mean_cost": mean_cost(plans[f]),
                    "chosen_cells": chosen[f]} for f in order}
@@ -477,15 +485,16 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
 
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
                       seed: int = 0, progress: bool = True) -> dict[str, dict]:
-    """Walk each frame's route to each cell it reached `trials` times from the start, as the evaluator
-    does (its look-ahead, the final cell held to the episode's end). Returns {frame: {"in_cell",
+    """Walk each plan's route to each cell it reached `trials` times from the start, in the plan's
+    frame, as the evaluator does (its look-ahead, the final cell held to the episode's end). Returns
+    {label: {"in_cell",
     "arrival", "error", "upset"}}, arrays (n_cells,) over the plan's cell list: walks that ended inside
     the cell, the mean first step within `success_radius` of its centre (a walk that never got there
     counts the episode length), the mean final distance (m) to the centre, and walks that fell or
-    ended on the ant's back; NaN where the frame's plan did not reach the cell."""
+    ended on the ant's back; NaN where the plan did not reach the cell."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells) if c["reached"]]
-    routes = [dataclasses.replace(route_of_cell(plans[f][i]), frame=f) for f, i in units]
+    routes = [route_of_cell(plans[f][i]) for f, i in units]
     res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius,
                           seed=ROUTE_TRIAL_SEED + seed, progress=progress)
     T = layout.episode_length
@@ -502,10 +511,10 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
 
 def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
                            merged: list[dict]) -> tuple[list[dict], dict]:
-    """Per cell, the route of the frame whose walks (`walk_frame_routes`) ended inside the cell most
+    """Per cell, the route of the plan whose walks (`walk_frame_routes`) ended inside the cell most
     often; ties go to the sooner mean arrival, then to the smaller final distance, then to the
-    cheaper plan. The cell record gets `frame` and `route_trials` (that frame's `WALK_STATS`);
-    cells no frame reached keep their record in `merged` (`merge_frame_plans`)."""
+    cheaper plan. The cell record (with its plan's `frame`) gets `route_trials` (that plan's
+    `WALK_STATS`); cells no plan reached keep their record in `merged` (`merge_frame_plans`)."""
     merged = list(merged)
     chosen = dict.fromkeys(plans, 0)
     for i, cell in enumerate(merged):
@@ -514,8 +523,7 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
             continue
         best = min(options, key=lambda f: (-walks[f]["in_cell"][i], walks[f]["arrival"][i], walks[f]["error"][i],
                                            plans[f][i]["dist"]))
-        merged[i] = dict(plans[best][i], frame=best,
-                         route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
+        merged[i] = dict(plans[best][i], route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
         chosen[best] += 1
     return merged, chosen
 
@@ -609,8 +617,11 @@ def main() -> None:
     if args.route_trials < 0:
         raise UserError(f"--route-trials must be 0 or more, got {args.route_trials}")
     frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
-    if args.route_trials and len(frames) < 2:
-        raise UserError("--route-trials chooses among the frames' routes: give two frames or more (--frames all)")
+    if args.start_seeds < 1:
+        raise UserError(f"--start-seeds must be at least 1, got {args.start_seeds}")
+    if args.route_trials and len(frames) * args.start_seeds < 2:
+        raise UserError("--route-trials chooses among several plans' routes: give two frames or more (--frames all) "
+                        "or --start-seeds 2 or more")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -619,31 +630,39 @@ def main() -> None:
     journal = Path(args.journal or f"runs/plan_{layout.name}.journal.jsonl")
     journal.parent.mkdir(parents=True, exist_ok=True)
 
-    start_sims = AntGoalSims(layout, 1)
-    start_sims.seed([args.seed])
-    start_sims.reset()
-    start_state = start_sims.get_state()[0]
-
-    journals = {name: journal if len(frames) == 1 else
-                journal.with_name(journal.name.replace(".journal.jsonl", "") + f".{name}.journal.jsonl")
-                for name in frames}
+    seeds = [args.seed + k for k in range(args.start_seeds)]
+    # one plan per (start state, frame); the first start's keep the names of a one-start plan
+    plan_keys = [(s, name, name if s == args.seed else f"{name}@seed{s}") for s in seeds for name in frames]
+    several = len(plan_keys) > 1
+    stem = journal.name.replace(".journal.jsonl", "")
+    journals = {label: journal if not several else
+                journal.with_name(stem + ("" if s == args.seed else f".seed{s}") + f".{name}.journal.jsonl")
+                for s, name, label in plan_keys}
     for name in frames:
         frame_named(name)          # an unknown name fails here, before any probe runs
-        if args.resume and not journals[name].exists():
-            raise UserError(f"--resume: no journal at {journals[name]}")
+    # a resumed run may have stopped before some plans began: those start afresh, but with no
+    # journal at all the paths are wrong
+    if args.resume and not any(path.exists() for path in journals.values()):
+        raise UserError(f"--resume: no journal at {', '.join(map(str, journals.values()))}")
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
-    for name in frames:
+    for s, name, label in plan_keys:
+        start_sims = AntGoalSims(layout, 1)
+        start_sims.seed([s])
+        start_sims.reset()
+        start_state = start_sims.get_state()[0]
+        start_sims.close()
         runner = ProbeRunner.from_args(in_frame(agent, name), layout, args)
         try:
             result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
                           edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
                           neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
-                          journal_path=journals[name], resume=args.resume,
-                          label="" if len(frames) == 1 else f" {name}")
+                          journal_path=journals[label], resume=args.resume,
+                          label=f" {label}" if several else "")
         finally:
             runner.close()
-        plans[name] = plan_to_json(layout, result)
+        plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
+                        for c in plan_to_json(layout, result)]
         probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
     cells, frame_summary = merge_frame_plans(plans)
     route_trials = None
@@ -669,9 +688,9 @@ def main() -> None:
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(doc)))
     png = out.with_suffix(".png")
     plot_plan(layout, cells, png, f"{layout.name}: {n_reached}/{len(cells)} cells reached "
-                                  f"({args.mode}, {len(frames)} frame(s), {probes} probes, {wall:.0f} s)")
-    if len(frames) > 1:
-        print("frames: " + ", ".join(f"{f} {v['chosen_cells']} cells (mean cost {v['mean_cost']:.2f} m)"
+                                  f"({args.mode}, {len(frames)} frame(s) x {args.start_seeds} start(s), {probes} probes, {wall:.0f} s)")
+    if several:
+        print("plans: " + ", ".join(f"{f} {v['chosen_cells']} cells (mean cost {v['mean_cost']:.2f} m)"
                                      for f, v in frame_summary.items()))
     if route_trials:
         print(f"route trials: {route_trials['episodes']:,} walks in {route_trials['wall_time_s']:.0f} s; "

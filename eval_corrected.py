@@ -187,8 +187,8 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     flipped (U, N): alive at the end but on its back (a torso height inside the healthy range does
     not end the episode, so a flipped ant lies there to the end), arrival (U, N): the first step
     with the torso within the success radius of the target (-1: never); flip_step (U, N): the first
-    step with the torso upside down (-1: never; it may right itself again); env_steps, the steps
-    simulated.
+    step with the torso upside down (-1: never; it may right itself again); final_z (U, N): the torso's
+    height at the end (m; for a fall, where it left the healthy range); env_steps, the steps simulated.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     U, N, T = len(targets), num_evals, layout.episode_length
@@ -199,6 +199,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     arrival = np.full((U, N), -1)
     flipped = np.zeros((U, N), dtype=bool)
     flip_step = np.full((U, N), -1)
+    final_z = np.zeros((U, N))
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
@@ -230,17 +231,18 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 down = a[torso_up(sims.qpos(a)[:, 3:7]) < 0.0]
                 upturned[down[upturned[down] < 0]] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
-            up = torso_up(sims.qpos(idx)[:, 3:7])
+            qpos = sims.qpos(idx)
+            up = torso_up(qpos[:, 3:7])
             for e, (u, k) in enumerate(chunk):
                 objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
                 flipped[u, k] = alive[e] and up[e] < 0.0
-                flip_step[u, k] = upturned[e]
+                flip_step[u, k], final_z[u, k] = upturned[e], qpos[e, 2]
             bar.update(len(chunk))
     finally:
         bar.close()
         sims.close()
     return {"objective": objective, "final_xy": final_xy, "fell": fell, "flipped": flipped, "arrival": arrival,
-            "flip_step": flip_step, "env_steps": env_steps}
+            "flip_step": flip_step, "final_z": final_z, "env_steps": env_steps}
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,

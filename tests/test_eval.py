@@ -57,6 +57,9 @@ def test_evaluate_routes_runs_full_episodes():
     res = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     assert res["objective"].shape == (1, 3) and res["final_xy"].shape == (1, 3, 2)
     assert np.all(res["final_xy"][..., 0] >= 0)           # clipped to the trap's bounds
+    z_lo, z_hi = layout.healthy_z                          # the torso's end height: in range unless it fell
+    inside = (res["final_z"] >= z_lo) & (res["final_z"] <= z_hi)
+    np.testing.assert_array_equal(inside, ~res["fell"])
     # reruns agree exactly; another batch size changes only float32 rounding in the policy's matmuls
     res2 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     np.testing.assert_array_equal(res["objective"], res2["objective"])
@@ -161,19 +164,20 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     assert "training goal radius" not in r.stderr
 
 
-def test_planner_maps_with_several_frames_and_the_evaluator_walks_each_cell_in_its_own(tiny_plan, tmp_path):
+def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_each_cell_in_its_frame(tiny_plan, tmp_path):
     d, ckpt = tiny_plan
     r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--frames", "r0", "mr90", "--route-trials", "2", "--out", str(tmp_path / "plan.json"),
+             "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--out", str(tmp_path / "plan.json"),
              "--journal", str(tmp_path / "j.journal.jsonl"))
     assert r.returncode == 0, r.stderr
-    assert (tmp_path / "j.r0.journal.jsonl").exists() and (tmp_path / "j.mr90.journal.jsonl").exists()
+    for name in ("j.r0", "j.mr90", "j.seed1.r0", "j.seed1.mr90"):       # one plan per frame and start
+        assert (tmp_path / f"{name}.journal.jsonl").exists()
     plan = json.loads((tmp_path / "plan.json").read_text())
-    assert set(plan["frames"]) == {"r0", "mr90"}
+    assert set(plan["frames"]) == {"r0", "mr90", "r0@seed1", "mr90@seed1"}
     reached = [c for c in plan["cells"] if c["reached"]]
     assert sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached) >= 1
-    assert {c["frame"] for c in reached} <= {"r0", "mr90"}
-    # every reached cell was walked twice in each frame that reached it, and keeps its walks' record
+    assert {c["frame"] for c in reached} <= {"r0", "mr90"} and {c["start_seed"] for c in reached} <= {0, 1}
+    # every reached cell was walked twice in each plan that reached it, and keeps its walks' record
     assert plan["route_trials"]["trials"] == 2 and plan["route_trials"]["episodes"] >= 2 * len(reached)
     assert all(0 <= v["walks_upset"] <= 1 for v in plan["frames"].values())
     for c in reached:
@@ -224,6 +228,7 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--env", "moon"], "unknown env"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "r45"], "unknown frame 'r45'"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--route-trials", "2"], "give two frames or more"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--start-seeds", "0"], "--start-seeds must be at least 1"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan

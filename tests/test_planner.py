@@ -338,12 +338,15 @@ def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 5000
 
 
+def frame_cells(dists, frame):
+    """A plan's cell records along a row, as `dijkstra_planner.main` labels them: cost `dists[i]` (None: unreached)."""
+    return [{"index": [i, 0], "reached": d is not None, "dist": d, "path": [[0.0, 0.0], [float(i), 0.0]] if d else [],
+             "frame": frame} for i, d in enumerate(dists)]
+
+
 def test_frames_merge_keeps_each_cells_cheapest_route():
-    def cells(dists):
-        return [{"index": [i, 0], "reached": d is not None, "dist": d, "path": [[0.0, 0.0], [float(i), 0.0]] if d else []}
-                for i, d in enumerate(dists)]
-    plans = {"r0": cells([0.0, 2.0, 5.0, None, 3.0]), "r90": cells([0.0, 1.0, 6.0, 4.0, 3.0]),
-             "mr0": cells([0.0, 9.0, 9.0, None, None])}
+    plans = {"r0": frame_cells([0.0, 2.0, 5.0, None, 3.0], "r0"), "r90": frame_cells([0.0, 1.0, 6.0, 4.0, 3.0], "r90"),
+             "mr0": frame_cells([0.0, 9.0, 9.0, None, None], "mr0")}
     merged, summary = dp.merge_frame_plans(plans)
     # r0 costs 2.5 on average, r90 2.8: r0 wins the ties (cells 0 and 4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r0", "r90", "r0"]
@@ -351,24 +354,22 @@ def test_frames_merge_keeps_each_cells_cheapest_route():
     assert summary["r0"]["chosen_cells"] == 3 and summary["r90"]["chosen_cells"] == 2
     assert summary["mr0"]["chosen_cells"] == 0 and summary["mr0"]["reached_cells"] == 3
     assert list(summary) == ["r0", "r90", "mr0"]      # ordered by mean cost
-    nowhere = dp.merge_frame_plans({"r0": cells([None]), "r90": cells([None])})[0]
+    nowhere = dp.merge_frame_plans({"r0": frame_cells([None], "r0"), "r90": frame_cells([None], "r90")})[0]
     assert not nowhere[0]["reached"] and nowhere[0]["frame"] is None
 
 
 def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
-    def cells(dists):
-        return [{"index": [i, 0], "reached": d is not None, "dist": d, "path": [[0.0, 0.0], [float(i), 0.0]] if d else []}
-                for i, d in enumerate(dists)]
-    plans = {"r0": cells([1.0, 1.0, 1.0, 1.0, None]), "r90": cells([2.0, 2.0, 2.0, 2.0, 2.0])}
+    # the second plan is frame r90 from another start (`--start-seeds`): its label is not its frame
+    plans = {"r0": frame_cells([1.0, 1.0, 1.0, 1.0, None], "r0"), "r90@seed1": frame_cells([2.0, 2.0, 2.0, 2.0, 2.0], "r90")}
     nan = np.nan
     walks = {"r0": {"in_cell": np.array([2, 1, 2, 2, nan]), "arrival": np.array([90, 80, 120, 100, nan]),
                     "error": np.array([0.1, 0.1, 0.1, 0.3, nan]), "upset": np.array([0, 1, 0, 0, nan])},
-             "r90": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
+             "r90@seed1": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
                      "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2])}}
     merged, chosen = dp.choose_by_route_trials(plans, walks, dp.merge_frame_plans(plans)[0])
     # more walks inside the cell first (cells 0, 1), then the sooner arrival (2), then the smaller
     # final distance (3); a cell only one frame reached keeps that frame's route, however it walked (4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r90", "r90", "r90"]
-    assert chosen == {"r0": 1, "r90": 4}
+    assert chosen == {"r0": 1, "r90@seed1": 4}
     assert merged[0]["dist"] == 1.0 and merged[1]["dist"] == 2.0
     assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0}
