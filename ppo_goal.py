@@ -180,7 +180,8 @@ def parse_args() -> Args:
         return args
     stored = {k: v for k, v in read_policy_meta(policy_path).get("args", {}).items() if k in Args.__dataclass_fields__}
     stored.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir,
-                  reward=RewardConfig(**stored.get("reward", {})), hidden=tuple(stored.get("hidden", args.hidden)))
+                  reward=RewardConfig(**stored.get("reward", {})), hidden=tuple(stored.get("hidden", args.hidden)),
+                  frames=tuple(stored.get("frames", args.frames)))    # JSON stored the tuples as lists
     return tyro.cli(Args, default=replace(Args(), **stored))
 
 
