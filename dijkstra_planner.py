@@ -487,11 +487,10 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
                       seed: int = 0, progress: bool = True) -> dict[str, dict]:
     """Walk each plan's route to each cell it reached `trials` times from the start, in the plan's
     frame, as the evaluator does (its look-ahead, the final cell held to the episode's end). Returns
-    {label: {"in_cell",
-    "arrival", "error", "upset"}}, arrays (n_cells,) over the plan's cell list: walks that ended inside
-    the cell, the mean first step within `success_radius` of its centre (a walk that never got there
-    counts the episode length), the mean final distance (m) to the centre, and walks that fell or
-    ended on the ant's back; NaN where the plan did not reach the cell."""
+    {label: {"in_cell", "arrival", "error", "upset"}}, arrays (n_cells,) over the plan's cell list:
+    walks that ended inside the cell, the mean first step within `success_radius` of its centre (a
+    walk that never got there counts the episode length), the mean final distance (m) to the centre,
+    and walks that fell or ended on the ant's back; NaN where the plan did not reach the cell."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells) if c["reached"]]
     routes = [route_of_cell(plans[f][i]) for f, i in units]
@@ -644,17 +643,17 @@ def main() -> None:
     # journal at all the paths are wrong
     if args.resume and not any(path.exists() for path in journals.values()):
         raise UserError(f"--resume: no journal at {', '.join(map(str, journals.values()))}")
+    start_sims = AntGoalSims(layout, len(seeds))     # every frame of a start plans from the same state
+    start_sims.seed(seeds)
+    start_sims.reset()
+    start_states = dict(zip(seeds, start_sims.get_state()))
+    start_sims.close()
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
     for s, name, label in plan_keys:
-        start_sims = AntGoalSims(layout, 1)
-        start_sims.seed([s])
-        start_sims.reset()
-        start_state = start_sims.get_state()[0]
-        start_sims.close()
         runner = ProbeRunner.from_args(in_frame(agent, name), layout, args)
         try:
-            result = plan(layout, runner, start_state, mode=args.mode, band=args.band, margin=args.margin,
+            result = plan(layout, runner, start_states[s], mode=args.mode, band=args.band, margin=args.margin,
                           edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
                           neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
                           journal_path=journals[label], resume=args.resume,

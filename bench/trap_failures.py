@@ -100,10 +100,7 @@ def inside_target(final_xy: np.ndarray, keep: np.ndarray, cells: np.ndarray, lay
     """(U,) bool: the mean end point of unit u's kept episodes lies in its own cell (False if none kept)."""
     n = keep.sum(axis=1)
     mean = (final_xy * keep[..., None]).sum(axis=1) / np.maximum(n, 1)[:, None]
-    low, high = np.asarray(layout.low), np.asarray(layout.high)
-    idx = np.floor((np.clip(mean, low, high) - low) / np.asarray(layout.cell_size)).astype(int)
-    idx = np.minimum(idx, np.asarray(layout.resolution) - 1)      # a point on the upper bound: the last cell
-    return (idx == cells).all(axis=1) & (n > 0)
+    return (layout.cell_of(mean) == cells).all(axis=1) & (n > 0)
 
 
 def main() -> None:
@@ -142,8 +139,8 @@ def main() -> None:
     print("| all | " + f"{len(routes)} | {arrived.mean():.1%} | {upset.mean():.1%} | "
           + " / ".join(str(int(v.sum())) for v in inside.values()) + " |")
     x, y = res["final_xy"][..., 0], np.abs(res["final_xy"][..., 1])
-    regions = {"by the U's open end": (x < 0.5) & (y > 2.5), "inside the U": (x < 5.5) & (y <= 2.5),
-               "field": ~(((x < 0.5) & (y > 2.5)) | ((x < 5.5) & (y <= 2.5)))}
+    open_end, in_u = (x < 0.5) & (y > 2.5), (x < 5.5) & (y <= 2.5)
+    regions = {"by the U's open end": open_end, "inside the U": in_u, "field": ~(open_end | in_u)}
     where = {kind: {name: int((res[kind] & m).sum()) for name, m in regions.items()} for kind in ("fell", "flipped")}
     for kind, counts in where.items():
         print(f"{kind}: {int(res[kind].sum())} episodes ({res[kind].mean():.1%}); ended "
