@@ -37,7 +37,9 @@ in every frame is walked K times from the start, as the evaluator walks it, and 
 frame whose walks ended inside it most often, then arrived soonest. A route's edges are probed one
 at a time, from states saved along the way; a walk measures the whole route within one episode.
 `--start-seeds N` plans from N start states (reset noise) in every frame: each start's probes turn
-out differently and give another tree of routes, and the walks choose among them all.
+out differently and give another tree of routes, and the walks choose among them all. With many
+routes per cell and few walks each, the best-looking route is often a lucky one: `--runoff-routes M`
+walks each cell's best M routes `--runoff-trials` times more and chooses among them by all their walks.
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -65,8 +67,9 @@ from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.symmetry import FRAMES, frame_named, in_frame
 from policy import atomic_write, load_policy
 
-WALK_STATS = ("in_cell", "arrival", "error", "upset")     # what `walk_frame_routes` measures per route
+WALK_STATS = ("in_cell", "arrival", "error", "upset", "walks")     # what `walk_frame_routes` measures per route
 ROUTE_TRIAL_SEED = 1_000_003   # + the plan's seed: reset noise of the route trials (the evaluator's is its --seed, 0)
+RUNOFF_SEED = 2_000_003        # + the plan's seed: that of the runoff's walks
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
 
@@ -126,6 +129,13 @@ class Args:
     add up a route's probes one edge at a time; these walks measure what a cell's score needs, the
     whole route within one episode, and they catch the routes where the ant turns over on the way.
     0: keep the cheapest frame's route (`merge_frame_plans`)"""
+    runoff_routes: int = 0
+    """with --route-trials: per cell, walk the best this many routes (among those whose walks ended
+    inside the cell at least once, where two or more did) --runoff-trials times more, from starts of
+    another seed stream, and choose among them by all their walks (`runoff_routes`). With 24 routes
+    per cell and two walks each, the one that looks best is often a lucky one. 0: off"""
+    runoff_trials: int = 6
+    """walks per route in the runoff (--runoff-routes)"""
     start_seeds: int = 1
     """plan from this many start states, the reset noise of seeds --seed, --seed + 1, ...: each in
     every frame (plans `<frame>@seed<s>` beside the first start's `<frame>`), and every cell keeps the
@@ -484,18 +494,20 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
 
 
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
-                      seed: int = 0, progress: bool = True) -> dict[str, dict]:
-    """Walk each plan's route to each cell it reached `trials` times from the start, in the plan's
-    frame, as the evaluator does (its look-ahead, the final cell held to the episode's end). Returns
-    {label: {"in_cell", "arrival", "error", "upset"}}, arrays (n_cells,) over the plan's cell list:
-    walks that ended inside the cell, the mean first step within `success_radius` of its centre (a
-    walk that never got there counts the episode length), the mean final distance (m) to the centre,
-    and walks that fell or ended on the ant's back; NaN where the plan did not reach the cell."""
+                      seed: int = ROUTE_TRIAL_SEED, progress: bool = True,
+                      only: dict[str, list[int]] | None = None) -> dict[str, dict]:
+    """Walk each plan's route to each cell it reached (or, with `only`, to the cells {label: [cell
+    index]} given) `trials` times from the start, in the plan's frame, as the evaluator does (its
+    look-ahead, the final cell held to the episode's end), with the reset noise of seed stream `seed`.
+    Returns {label: {stat: array (n_cells,)}} over the plan's cell list, the `WALK_STATS`: walks that
+    ended inside the cell, the mean first step within `success_radius` of its centre (a walk that
+    never got there counts the episode length), the mean final distance (m) to the centre, walks that
+    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked."""
     from eval_corrected import evaluate_routes, route_of_cell
-    units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells) if c["reached"]]
+    units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells)
+             if c["reached"] and (only is None or i in only.get(f, ()))]
     routes = [route_of_cell(plans[f][i]) for f, i in units]
-    res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius,
-                          seed=ROUTE_TRIAL_SEED + seed, progress=progress)
+    res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius, seed=seed, progress=progress)
     T = layout.episode_length
     out = {f: {k: np.full(len(cells), np.nan) for k in WALK_STATS} for f, cells in plans.items()}
     upset = res["fell"] | res["flipped"]
@@ -505,14 +517,50 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
         out[f]["arrival"][i] = np.where(res["arrival"][u] >= 0, res["arrival"][u], T).mean()
         out[f]["error"][i] = np.linalg.norm(xy - layout.cell_center(r.cell), axis=1).mean()
         out[f]["upset"][i] = upset[u].sum()
+        out[f]["walks"][i] = trials
+    return out
+
+
+def pool_walks(a: dict[str, dict], b: dict[str, dict]) -> dict[str, dict]:
+    """The walks of two `walk_frame_routes` calls over the same plans, as if walked in one: counts
+    add, means are weighted by the walks behind them; a cell walked in one call only keeps its stats."""
+    out = {}
+    for f in a:
+        wa, wb = np.nan_to_num(a[f]["walks"]), np.nan_to_num(b[f]["walks"])
+        n = wa + wb
+        with np.errstate(invalid="ignore"):
+            pooled = {k: np.nan_to_num(a[f][k]) + np.nan_to_num(b[f][k]) for k in ("in_cell", "upset", "walks")}
+            for k in ("arrival", "error"):
+                pooled[k] = (np.nan_to_num(a[f][k]) * wa + np.nan_to_num(b[f][k]) * wb) / n
+        out[f] = {k: np.where(n > 0, pooled[k], np.nan) for k in WALK_STATS}
+    return out
+
+
+def _walk_key(plans, walks, f, i):
+    """Order of a plan's route to cell i: the larger share of walks ended inside, then the sooner mean
+    arrival, then the smaller mean final distance, then the cheaper route."""
+    w = walks[f]
+    return (-w["in_cell"][i] / w["walks"][i], w["arrival"][i], w["error"][i], plans[f][i]["dist"])
+
+
+def runoff_routes(plans: dict[str, list[dict]], walks: dict[str, dict], n: int) -> dict[str, list[int]]:
+    """Per cell, the best `n` plans' routes by `_walk_key` among those whose walks ended inside the
+    cell at least once, where there are two such or more: {label: [cell index]}, the routes that more
+    walks should choose between. The best of many routes on two walks each is often a lucky one."""
+    out = {f: [] for f in plans}
+    for i in range(len(next(iter(plans.values())))):
+        options = [f for f in plans if plans[f][i]["reached"] and walks[f]["in_cell"][i] > 0]
+        if len(options) >= 2:
+            for f in sorted(options, key=lambda f: _walk_key(plans, walks, f, i))[:n]:
+                out[f].append(i)
     return out
 
 
 def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
                            merged: list[dict]) -> tuple[list[dict], dict]:
-    """Per cell, the route of the plan whose walks (`walk_frame_routes`) ended inside the cell most
-    often; ties go to the sooner mean arrival, then to the smaller final distance, then to the
-    cheaper plan. The cell record (with its plan's `frame`) gets `route_trials` (that plan's
+    """Per cell, the route of the plan whose walks (`walk_frame_routes`, maybe pooled with a runoff's)
+    rank first by `_walk_key`, among the routes walked most often for that cell (after a runoff,
+    its finalists). The cell record (with its plan's `frame`) gets `route_trials` (that plan's
     `WALK_STATS`); cells no plan reached keep their record in `merged` (`merge_frame_plans`)."""
     merged = list(merged)
     chosen = dict.fromkeys(plans, 0)
@@ -520,8 +568,8 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
         options = [f for f in plans if plans[f][i]["reached"]]
         if not options:
             continue
-        best = min(options, key=lambda f: (-walks[f]["in_cell"][i], walks[f]["arrival"][i], walks[f]["error"][i],
-                                           plans[f][i]["dist"]))
+        most = max(walks[f]["walks"][i] for f in options)
+        best = min((f for f in options if walks[f]["walks"][i] == most), key=lambda f: _walk_key(plans, walks, f, i))
         merged[i] = dict(plans[best][i], route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
         chosen[best] += 1
     return merged, chosen
@@ -613,8 +661,11 @@ def main() -> None:
                                                       args.neighbour_radius) < 0:
         raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
                         "--edge-speed, --contact-cost and --neighbour-radius non-negative")
-    if args.route_trials < 0:
-        raise UserError(f"--route-trials must be 0 or more, got {args.route_trials}")
+    if args.route_trials < 0 or args.runoff_routes < 0 or args.runoff_trials < 1:
+        raise UserError(f"--route-trials and --runoff-routes must be 0 or more and --runoff-trials at least 1, got "
+                        f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
+    if args.runoff_routes and not args.route_trials:
+        raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
     frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
     if args.start_seeds < 1:
         raise UserError(f"--start-seeds must be at least 1, got {args.start_seeds}")
@@ -667,17 +718,25 @@ def main() -> None:
     route_trials = None
     if args.route_trials:
         t1 = time.time()
-        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, args.seed)
+        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, ROUTE_TRIAL_SEED + args.seed)
+        runoff = None
+        if args.runoff_routes:
+            t2 = time.time()
+            finalists = runoff_routes(plans, walks, args.runoff_routes)
+            walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, args.runoff_trials, success_radius,
+                                                        RUNOFF_SEED + args.seed, only=finalists))
+            runoff = {"routes": args.runoff_routes, "trials": args.runoff_trials, "seed": RUNOFF_SEED + args.seed,
+                      "cells": len(set().union(*finalists.values())),
+                      "episodes": sum(map(len, finalists.values())) * args.runoff_trials, "wall_time_s": time.time() - t2}
         cells, chosen = choose_by_route_trials(plans, walks, cells)
         for f, n in chosen.items():
-            upset = walks[f]["upset"]
-            frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(upset) / max(
-                args.route_trials * np.isfinite(upset).sum(), 1)))
-        walked = [c["route_trials"]["in_cell"] for c in cells if c.get("route_trials")]
+            frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(walks[f]["upset"]) / max(
+                np.nansum(walks[f]["walks"]), 1)))
+        walked = [c["route_trials"] for c in cells if c.get("route_trials")]
         route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
                         "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,
-                        "cells_ended_inside_every_walk": int(sum(n == args.route_trials for n in walked)),
-                        "wall_time_s": time.time() - t1}
+                        "cells_ended_inside_every_walk": int(sum(w["in_cell"] == w["walks"] for w in walked)),
+                        "wall_time_s": time.time() - t1, **({"runoff": runoff} if runoff else {})}
     wall = time.time() - t0
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,
@@ -693,8 +752,12 @@ def main() -> None:
                                      for f, v in frame_summary.items()))
     if route_trials:
         print(f"route trials: {route_trials['episodes']:,} walks in {route_trials['wall_time_s']:.0f} s; "
-              f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all {args.route_trials}; "
+              f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all their walks; "
               "walks that fell or turned over: " + ", ".join(f"{f} {v['walks_upset']:.1%}" for f, v in frame_summary.items()))
+    if route_trials and "runoff" in route_trials:
+        r = route_trials["runoff"]
+        print(f"runoff: {r['episodes']:,} more walks of up to {r['routes']} routes in each of {r['cells']} cells "
+              f"in {r['wall_time_s']:.0f} s")
     print(f"{layout.name}: reached {n_reached}/{len(cells)} cells with {probes} probes "
           f"({env_steps:,} env steps) in {wall:.0f} s -> {out}, {png}")
 

@@ -7,7 +7,9 @@ noise, seed 0) and bins its routes by path length (m). Per bin: routes, the shar
 arrived (within the success radius of the final cell's centre) and that fell or turned over, and
 how many cells the mean end point lands in (the corrected archive's rule, target cell only):
 with every episode, without the upset ones, and over the arrived ones alone. What separates the
-first count from the other two is what upsets and late episodes cost. It also counts the upsets
+first count from the other two is what upsets and late episodes cost. Then the ground-truth
+reachable cells (`envs.ground_truth.reachable_cells`) of the bin's routes that no walked route's mean end
+lands in: with `--every 1`, the cells the archive lacks, by how far the plan's way to them is. It also counts the upsets
 by where the ant ended: beside the U's open end (x < 0.5 m, |y| > 2.5 m: the way out), inside the U,
 or in the field beyond, and the falls that left the healthy height range upward (hops).
 
@@ -32,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import ACT_DIM, run_cli  # noqa: E402
+from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.reward import torso_up  # noqa: E402
 from envs.symmetry import FRAMES  # noqa: E402
 from eval_corrected import (PASS_RADIUS, RouteController, act_in_frames, evaluate_units, open_plan,  # noqa: E402
@@ -122,22 +125,27 @@ def main() -> None:
     inside = {"all episodes": inside_target(res["final_xy"], every, cells, p.layout),
               "without upsets": inside_target(res["final_xy"], ~upset, cells, p.layout),
               "arrived ones": inside_target(res["final_xy"], arrived, cells, p.layout)}
+    filled = np.zeros(p.layout.resolution, dtype=bool)
+    filled[tuple(p.layout.cell_of(res["final_xy"].mean(axis=1)).T)] = True
+    empty = reachable_cells(p.layout)[tuple(cells.T)] & ~filled[tuple(cells.T)]    # (U,): reachable, left empty
     rows = []
     print(f"{len(routes)} routes x {args.evals} evaluations, on stall: {args.on_stall}"
           + (f" ({ctl.stalls} stalls)" if args.on_stall != "none" else ""))
-    print("| route length (m) | routes | arrived | fell or flipped | mean end in its cell: all / without upsets / arrived ones |")
-    print("|---|---|---|---|---|")
+    print("| route length (m) | routes | arrived | fell or flipped | mean end in its cell: all / without upsets / "
+          "arrived ones | reachable cells left empty |")
+    print("|---|---|---|---|---|---|")
     for lo, hi in zip(args.bins[:-1], args.bins[1:]):
         s = (length >= lo) & (length < hi)
         if not s.any():
             continue
         row = {"bin_m": [lo, hi], "routes": int(s.sum()), "arrived": float(arrived[s].mean()),
-               "upset": float(upset[s].mean()), **{k: int(v[s].sum()) for k, v in inside.items()}}
+               "upset": float(upset[s].mean()), **{k: int(v[s].sum()) for k, v in inside.items()},
+               "empty_reachable": int(empty[s].sum())}
         rows.append(row)
         print(f"| {lo:g}-{hi:g} | {row['routes']} | {row['arrived']:.1%} | {row['upset']:.1%} | "
-              f"{row['all episodes']} / {row['without upsets']} / {row['arrived ones']} |")
+              f"{row['all episodes']} / {row['without upsets']} / {row['arrived ones']} | {row['empty_reachable']} |")
     print("| all | " + f"{len(routes)} | {arrived.mean():.1%} | {upset.mean():.1%} | "
-          + " / ".join(str(int(v.sum())) for v in inside.values()) + " |")
+          + " / ".join(str(int(v.sum())) for v in inside.values()) + f" | {int(empty.sum())} |")
     x, y = res["final_xy"][..., 0], np.abs(res["final_xy"][..., 1])
     open_end, in_u = (x < 0.5) & (y > 2.5), (x < 5.5) & (y <= 2.5)
     regions = {"by the U's open end": open_end, "inside the U": in_u, "field": ~(open_end | in_u)}

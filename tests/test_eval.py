@@ -167,8 +167,8 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
 def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_each_cell_in_its_frame(tiny_plan, tmp_path):
     d, ckpt = tiny_plan
     r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--out", str(tmp_path / "plan.json"),
-             "--journal", str(tmp_path / "j.journal.jsonl"))
+             "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--runoff-routes", "2",
+             "--runoff-trials", "1", "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
     assert r.returncode == 0, r.stderr
     for name in ("j.r0", "j.mr90", "j.seed1.r0", "j.seed1.mr90"):       # one plan per frame and start
         assert (tmp_path / f"{name}.journal.jsonl").exists()
@@ -177,12 +177,17 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
     reached = [c for c in plan["cells"] if c["reached"]]
     assert sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached) >= 1
     assert {c["frame"] for c in reached} <= {"r0", "mr90"} and {c["start_seed"] for c in reached} <= {0, 1}
-    # every reached cell was walked twice in each plan that reached it, and keeps its walks' record
-    assert plan["route_trials"]["trials"] == 2 and plan["route_trials"]["episodes"] >= 2 * len(reached)
+    # every reached cell was walked twice in each plan that reached it, the runoff's finalists once
+    # more, and each keeps its chosen route's walks
+    walks = plan["route_trials"]
+    assert walks["trials"] == 2 and walks["episodes"] >= 2 * len(reached)
+    assert walks["runoff"]["episodes"] <= 2 * walks["runoff"]["cells"] <= 2 * len(reached)
     assert all(0 <= v["walks_upset"] <= 1 for v in plan["frames"].values())
     for c in reached:
         t = c["route_trials"]
-        assert 0 <= t["in_cell"] <= 2 and 0 <= t["arrival"] <= 250 and t["error"] >= 0 and 0 <= t["upset"] <= 2
+        assert t["walks"] in (2, 3) and 0 <= t["in_cell"] <= t["walks"] and 0 <= t["upset"] <= t["walks"]
+        assert 0 <= t["arrival"] <= 250 and t["error"] >= 0
+    assert sum(c["route_trials"]["walks"] == 3 for c in reached) == walks["runoff"]["cells"]
     assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
     r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
              str(tmp_path / "m.json"), "--figures", str(tmp_path))
@@ -229,6 +234,8 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "r45"], "unknown frame 'r45'"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--route-trials", "2"], "give two frames or more"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--start-seeds", "0"], "--start-seeds must be at least 1"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "all", "--runoff-routes", "4"],
+     "give --route-trials too"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan

@@ -363,13 +363,42 @@ def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
     plans = {"r0": frame_cells([1.0, 1.0, 1.0, 1.0, None], "r0"), "r90@seed1": frame_cells([2.0, 2.0, 2.0, 2.0, 2.0], "r90")}
     nan = np.nan
     walks = {"r0": {"in_cell": np.array([2, 1, 2, 2, nan]), "arrival": np.array([90, 80, 120, 100, nan]),
-                    "error": np.array([0.1, 0.1, 0.1, 0.3, nan]), "upset": np.array([0, 1, 0, 0, nan])},
+                    "error": np.array([0.1, 0.1, 0.1, 0.3, nan]), "upset": np.array([0, 1, 0, 0, nan]),
+                    "walks": np.array([2, 2, 2, 2, nan])},
              "r90@seed1": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
-                     "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2])}}
+                           "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2]),
+                           "walks": np.array([2, 2, 2, 2, 2])}}
     merged, chosen = dp.choose_by_route_trials(plans, walks, dp.merge_frame_plans(plans)[0])
     # more walks inside the cell first (cells 0, 1), then the sooner arrival (2), then the smaller
     # final distance (3); a cell only one frame reached keeps that frame's route, however it walked (4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r90", "r90", "r90"]
     assert chosen == {"r0": 1, "r90@seed1": 4}
     assert merged[0]["dist"] == 1.0 and merged[1]["dist"] == 2.0
-    assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0}
+    assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0, "walks": 2.0}
+
+
+def test_runoff_walks_the_best_routes_again_and_chooses_by_all_walks():
+    plans = {"a": frame_cells([1.0, 1.0, 1.0, 1.0], "r0"), "b": frame_cells([1.0, 1.0, None, 1.0], "r90"),
+             "c": frame_cells([1.0, 1.0, 1.0, 1.0], "mr0")}
+    nan = np.nan
+
+    def walks(in_cell, arrival, n):
+        return {"in_cell": np.array(in_cell, float), "arrival": np.array(arrival, float),
+                "error": np.zeros(4), "upset": np.zeros(4), "walks": np.array(n, float)}
+    first = {"a": walks([2, 1, 2, 0], [80, 90, 100, 250], [2] * 4), "b": walks([2, 1, nan, 0], [90, 60, nan, 250], [2, 2, nan, 2]),
+             "c": walks([1, 0, 2, 0], [70, 250, 110, 250], [2] * 4)}
+    # cells 0-2: the best 2 routes that ended inside at least once; cell 2 has two (b did not reach
+    # it); cell 3: none ended inside, so none is walked again
+    assert dp.runoff_routes(plans, first, 2) == {"a": [0, 1, 2], "b": [0, 1], "c": [2]}
+    second = {"a": walks([1, 5, 6, nan], [200, 80, 90, nan], [6, 6, 6, nan]),
+              "b": walks([6, 1, nan, nan], [100, 80, nan, nan], [6, 6, nan, nan]),
+              "c": walks([nan, nan, 2, nan], [nan, nan, 200, nan], [nan, nan, 6, nan])}
+    pooled = dp.pool_walks(first, second)
+    assert pooled["a"]["walks"].tolist() == [8, 8, 8, 2] and pooled["a"]["in_cell"].tolist() == [3, 6, 8, 0]
+    assert pooled["a"]["arrival"][0] == (2 * 80 + 6 * 200) / 8 and pooled["c"]["arrival"][1] == 250
+    assert np.isnan(pooled["b"]["walks"][2])
+    merged, _ = dp.choose_by_route_trials(plans, pooled, dp.merge_frame_plans(plans)[0])
+    # among the runoff's finalists by all 8 walks (c, 7/8 of cell 0 on two walks, is not one of them);
+    # cell 3, walked twice each, by round 1 alone
+    assert [c["frame"] for c in merged] == ["r90", "r0", "r0", "r0"]
+    assert merged[1]["route_trials"]["walks"] == 8.0 and merged[3]["route_trials"]["walks"] == 2.0
