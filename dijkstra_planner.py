@@ -719,7 +719,7 @@ def main() -> None:
     if args.route_trials:
         t1 = time.time()
         walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, ROUTE_TRIAL_SEED + args.seed)
-        runoff = None
+        walk_time, runoff = time.time() - t1, None
         if args.runoff_routes:
             t2 = time.time()
             finalists = runoff_routes(plans, walks, args.runoff_routes)
@@ -736,7 +736,7 @@ def main() -> None:
         route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
                         "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,
                         "cells_ended_inside_every_walk": int(sum(w["in_cell"] == w["walks"] for w in walked)),
-                        "wall_time_s": time.time() - t1, **({"runoff": runoff} if runoff else {})}
+                        "wall_time_s": walk_time, **({"runoff": runoff} if runoff else {})}
     wall = time.time() - t0
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,
