@@ -64,6 +64,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs.routes import CORNER_TOLERANCE
 from envs.symmetry import FRAMES, frame_named, in_frame
 from policy import atomic_write, load_policy
 
@@ -136,6 +137,12 @@ class Args:
     per cell and two walks each, the one that looks best is often a lucky one. 0: off"""
     runoff_trials: int = 6
     """walks per route in the runoff (--runoff-routes)"""
+    corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
+    """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
+    waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
+    plan's routes are walked with each, as further candidates, and each cell keeps the one that walks
+    best: a looser tolerance lets the ant cut the zigzags of the grid's paths at speed, and makes it
+    clip the walls it cuts toward (README, "The planner")"""
     start_seeds: int = 1
     """plan from this many start states, the reset noise of seeds --seed, --seed + 1, ...: each in
     every frame (plans `<frame>@seed<s>` beside the first start's `<frame>`), and every cell keeps the
@@ -493,6 +500,18 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
     return merged, summary
 
 
+def with_corner_tolerances(plans: dict[str, list[dict]], tolerances: list[float]) -> dict[str, list[dict]]:
+    """The plans with each cell's `corner_tolerance` (m): unchanged for the default alone; every
+    cell set to it for one other; for several, a copy of every plan per tolerance, `<label>~ct<t>`,
+    for the walks to choose among."""
+    if tolerances == [CORNER_TOLERANCE]:
+        return plans
+    if len(tolerances) == 1:
+        return {label: [dict(c, corner_tolerance=tolerances[0]) for c in cells] for label, cells in plans.items()}
+    return {f"{label}~ct{t:g}": [dict(c, corner_tolerance=t) for c in cells]
+            for label, cells in plans.items() for t in tolerances}
+
+
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
                       seed: int = ROUTE_TRIAL_SEED, progress: bool = True,
                       only: dict[str, list[int]] | None = None) -> dict[str, dict]:
@@ -666,12 +685,17 @@ def main() -> None:
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
     if args.runoff_routes and not args.route_trials:
         raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
+    tolerances = list(dict.fromkeys(float(t) for t in args.corner_tolerances))
+    if not tolerances or min(tolerances) < 0:
+        raise UserError(f"--corner-tolerances must be one or more distances of 0 m or more, got {args.corner_tolerances}")
+    if len(tolerances) > 1 and not args.route_trials:
+        raise UserError("several --corner-tolerances are chosen among by walking: give --route-trials too")
     frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
     if args.start_seeds < 1:
         raise UserError(f"--start-seeds must be at least 1, got {args.start_seeds}")
-    if args.route_trials and len(frames) * args.start_seeds < 2:
-        raise UserError("--route-trials chooses among several plans' routes: give two frames or more (--frames all) "
-                        "or --start-seeds 2 or more")
+    if args.route_trials and len(frames) * args.start_seeds * len(tolerances) < 2:
+        raise UserError("--route-trials chooses among several plans' routes: give two frames or more (--frames all), "
+                        "--start-seeds 2 or more, or two --corner-tolerances")
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -714,6 +738,7 @@ def main() -> None:
         plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
                         for c in plan_to_json(layout, result)]
         probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
+    plans = with_corner_tolerances(plans, tolerances)
     cells, frame_summary = merge_frame_plans(plans)
     route_trials = None
     if args.route_trials:

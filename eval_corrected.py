@@ -22,7 +22,8 @@ from __future__ import annotations
 import json
 import sys
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -34,7 +35,7 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
-from envs.routes import follow_route, preview_points
+from envs.routes import CORNER_TOLERANCE, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
@@ -56,10 +57,12 @@ PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage 
 @dataclass
 class Route:
     """A way to reach `cell`: waypoints (k, 2) in metres, the last one the cell's centre, walked by
-    the policy through the ant's symmetry `frame` (envs/symmetry.py; "r0": the policy as it is)."""
+    the policy through the ant's symmetry `frame` (envs/symmetry.py; "r0": the policy as it is),
+    its look-ahead skipping waypoints up to `corner_tolerance` m off its line (`follow_route`)."""
     cell: tuple[int, int]
     waypoints: np.ndarray
     frame: str = IDENTITY
+    corner_tolerance: float = CORNER_TOLERANCE
 
 
 # Intermediate waypoints are passed within 0.5 m rather than the planner's 0.3: a waypoint beside a
@@ -97,6 +100,10 @@ class Args:
     pass_radius: float = PASS_RADIUS
     """an intermediate waypoint counts as passed within this distance (m); the plan's success
     radius (0.3) with lookahead 0.3 is the plain rule"""
+    corner_tolerance: float | None = None
+    """m: the look-ahead skips waypoints up to this far off its straight line (`follow_route`), on
+    every route. Default: each route's own, as the planner's walks chose it
+    (`dijkstra_planner.py --corner-tolerances`), else 0.25"""
     route_actions: Literal["sample", "mean"] = "mean"
     """actions while following a route: the policy's samples until within --hold-radius of the
     final cell, then its mean ("sample"), or its mean throughout ("mean")"""
@@ -136,11 +143,12 @@ class RouteController:
         self.last = np.array([len(self.routes[u].waypoints) - 1 for u in units])
         self.wp_i = np.zeros(len(units), dtype=int)
         self.frame = np.array([self.routes[u].frame for u in units])
+        self.tolerance = np.array([self.routes[u].corner_tolerance for u in units])
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         xy = sims.xy(a)
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy,
-                                            self.pass_radius, self.lookahead)
+                                            self.pass_radius, self.lookahead, self.tolerance[a])
         sims.set_goal(self.goal_points(a, xy, goal_i), a)
         obs = sims.observe(a)
         if self.agent.preview:
@@ -332,7 +340,8 @@ def route_legs(start, waypoints: np.ndarray) -> np.ndarray:
 
 def route_of_cell(cell: dict) -> Route:
     """The route to a reached cell of a plan (`dijkstra_planner.plan_to_json`), in its frame."""
-    return Route(tuple(cell["index"]), route_waypoints(cell["path"]), cell.get("frame", IDENTITY))
+    return Route(tuple(cell["index"]), route_waypoints(cell["path"]), cell.get("frame", IDENTITY),
+                 float(cell.get("corner_tolerance", CORNER_TOLERANCE)))
 
 
 def routes_from_plan(plan: dict) -> list[Route]:
@@ -461,12 +470,16 @@ def plan_units(args: Args):
         print(f"warning: --lookahead {args.lookahead:g} m is beyond the policy's training goal radius ({trained:g} m): "
               "it has never seen goals that far and slows down toward them (bench/carrot_speed.py)", file=sys.stderr)
     routes = routes_from_plan(p.plan)
+    if args.corner_tolerance is not None:
+        routes = [replace(r, corner_tolerance=args.corner_tolerance) for r in routes]
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(p.agent, routes, args.pass_radius, args.lookahead, args.route_actions,
                                  args.hold_radius)
+    tolerances = Counter(f"{r.corner_tolerance:g}" for r in routes)
     return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
             {"plan": args.plan, "ckpt": p.ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
-             "route_actions": args.route_actions, "hold_radius": args.hold_radius}, walked_routes(p.plan))
+             "corner_tolerance": dict(sorted(tolerances.items())), "route_actions": args.route_actions,
+             "hold_radius": args.hold_radius}, walked_routes(p.plan))
 
 
 def walked_routes(plan: dict) -> np.ndarray | None:

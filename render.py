@@ -22,6 +22,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
+from envs.routes import CORNER_TOLERANCE  # noqa: E402
 from envs.symmetry import IDENTITY  # noqa: E402
 from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_waypoints  # noqa: E402
 from policy import atomic_write  # noqa: E402
@@ -66,9 +67,10 @@ def add_marker(scene, pos, rgba, size=0.15) -> None:
 def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", seconds: float = 20.0,
                  width: int = 320, height: int = 240, fps: int = 10, success_radius: float = 0.5,
                  lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, seed: int = 0,
-                 frame: str = IDENTITY) -> list[np.ndarray]:
+                 frame: str = IDENTITY, corner_tolerance: float = CORNER_TOLERANCE) -> list[np.ndarray]:
     """Frames (H, W, 3) uint8 of one episode following `waypoints` (k, 2) with the policy, run
-    through the ant's symmetry `frame` as the plan's cell says (envs/symmetry.py)."""
+    through the ant's symmetry `frame` and with the look-ahead's `corner_tolerance` (m) as the
+    plan's cell says (envs/symmetry.py, envs/routes.py)."""
     sims = AntGoalSims(layout, 1, success_radius=success_radius)
     sims.seed([seed])
     sims.reset(goals=waypoints[:1])
@@ -87,7 +89,8 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
         cam.distance, cam.elevation, cam.azimuth = 6.0, -35.0, 90.0
     steps = min(layout.episode_length, int(seconds / sims.dt))
     every = max(1, round(1.0 / (fps * sims.dt)))
-    controller = RouteController(agent, [Route((0, 0), waypoints, frame)], pass_radius, lookahead)   # the evaluator's
+    controller = RouteController(agent, [Route((0, 0), waypoints, frame, corner_tolerance)], pass_radius,
+                                 lookahead)   # the evaluator's
     only = np.zeros(1, dtype=int)        # the one sim, following route 0
     controller.begin(sims, only)
     frames = []
@@ -132,7 +135,8 @@ def main() -> None:
     frames = render_route(opened.agent, layout, route_waypoints(target["path"]), camera=args.camera, seconds=args.seconds,
                           width=args.width, height=args.height, fps=args.fps,
                           success_radius=opened.success_radius, lookahead=args.lookahead,
-                          seed=args.seed, frame=target.get("frame", IDENTITY))
+                          seed=args.seed, frame=target.get("frame", IDENTITY),
+                          corner_tolerance=float(target.get("corner_tolerance", CORNER_TOLERANCE)))
     out = Path(args.out or f"results/video_{layout.name}.gif")
     save_gif(frames, out, args.fps)
     print(f"{out}: {len(frames)} frames to cell {tuple(target['index'])} ({out.stat().st_size / 1e6:.1f} MB)")

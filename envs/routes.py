@@ -21,20 +21,26 @@ from envs.ground_truth import cell_graph
 
 PREVIEW_AHEAD = 1.0   # m: the preview is the first waypoint at least this far past the goal
 ROUTE_SPEED_CLIP = 5.0  # m/s: above any gait's speed; bounds a projection's jump from one leg to the next
+# m: how far a skipped waypoint may lie off the straight line to the look-ahead goal. The trap's cells
+# are 0.94 x 0.5 m, so a path heading between a row and a diagonal zigzags by up to about 0.3 m, and at
+# 0.25 the goal stays at each zigzag's corner, where the ant slows. `dijkstra_planner.py
+# --corner-tolerances` lets the walks choose a looser one per cell (README, "Corrected metrics").
+CORNER_TOLERANCE = 0.25
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
-                 lookahead: float, corner_tolerance: float = 0.25) -> tuple[np.ndarray, np.ndarray]:
+                 lookahead: float, corner_tolerance: float | np.ndarray = CORNER_TOLERANCE
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Route following with a look-ahead that never cuts a corner of the path.
 
     wps (E, K, 2) padded waypoints, wp_i (E,) index of the next waypoint to reach, last (E,) the
     final index, xy (E, 2) torso positions. Returns the new wp_i (advanced past waypoints within
     `pass_radius`; the last one stays the goal) and the index of the goal to hand the policy: the
     farthest waypoint within `lookahead` metres such that every waypoint before it lies within
-    `corner_tolerance` metres of the straight line from the torso. On a straight stretch the ant
-    steers at a point ahead and keeps its speed; at a turn the goal stays at the corner, so the ant
-    does not clip the wall the path bends around (the planner knows no walls, only that the path's
-    edges were walkable).
+    `corner_tolerance` metres (a float, or one per env (E,)) of the straight line from the torso.
+    On a straight stretch the ant steers at a point ahead and keeps its speed; at a turn the goal
+    stays at the corner, so the ant does not clip the wall the path bends around (the planner knows
+    no walls, only that the path's edges were walkable).
     """
     rows = np.arange(len(wp_i))
     wp_i = wp_i.copy()

@@ -168,12 +168,14 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
     d, ckpt = tiny_plan
     r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
              "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--runoff-routes", "2",
-             "--runoff-trials", "1", "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
+             "--runoff-trials", "1", "--corner-tolerances", "0.25", "0.4",
+             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
     assert r.returncode == 0, r.stderr
     for name in ("j.r0", "j.mr90", "j.seed1.r0", "j.seed1.mr90"):       # one plan per frame and start
         assert (tmp_path / f"{name}.journal.jsonl").exists()
     plan = json.loads((tmp_path / "plan.json").read_text())
-    assert set(plan["frames"]) == {"r0", "mr90", "r0@seed1", "mr90@seed1"}
+    # each plan walked with each corner tolerance: two candidates per plan
+    assert set(plan["frames"]) == {f"{p}~ct{t}" for p in ("r0", "mr90", "r0@seed1", "mr90@seed1") for t in (0.25, 0.4)}
     reached = [c for c in plan["cells"] if c["reached"]]
     assert sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached) >= 1
     assert {c["frame"] for c in reached} <= {"r0", "mr90"} and {c["start_seed"] for c in reached} <= {0, 1}
@@ -189,6 +191,8 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
         assert 0 <= t["arrival"] <= 250 and t["error"] >= 0
     assert sum(c["route_trials"]["walks"] == 3 for c in reached) == walks["runoff"]["cells"]
     assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
+    assert [r.corner_tolerance for r in ec.routes_from_plan(plan)] == [c["corner_tolerance"] for c in reached]
+    assert {c["corner_tolerance"] for c in reached} <= {0.25, 0.4}
     r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
              str(tmp_path / "m.json"), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -196,6 +200,7 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
     walked = sum(c["route_trials"]["in_cell"] > 0 for c in reached)
     assert rows[ec.METHOD]["evaluated_cells"] == len(reached)
     assert rows[ec.WALKED_METHOD]["evaluated_cells"] == walked
+    assert sum(rows[ec.METHOD]["corner_tolerance"].values()) == len(reached)
 
 
 def test_each_route_is_walked_through_its_frame():
@@ -236,6 +241,10 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--start-seeds", "0"], "--start-seeds must be at least 1"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frames", "all", "--runoff-routes", "4"],
      "give --route-trials too"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--corner-tolerances", "0.25", "0.4"],
+     "give --route-trials too"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--corner-tolerances", "-1"],
+     "--corner-tolerances must be"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan
@@ -262,6 +271,17 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     # plain rule: look-ahead equal to the success radius steers at the next waypoint
     _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
+
+
+def test_follow_route_skips_a_zigzag_within_each_envs_corner_tolerance():
+    # a path whose second waypoint lies 0.3 m off the straight line from the torso to the third
+    path = np.array([[0, 0], [1, 0.3], [2, 0], [3, 0]], dtype=float)[None].repeat(3, 0)
+    last, xy, first = np.full(3, 3), np.zeros((3, 2)), np.ones(3, dtype=int)
+    _, goal = ec.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0)
+    assert (goal == 1).all()            # the default, 0.25 m: the goal waits at the zigzag
+    _, goal = ec.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0,
+                              corner_tolerance=np.array([0.25, 0.35, 0.2]))
+    assert goal.tolist() == [1, 3, 1]   # one tolerance per env: only the second cuts it
 
 
 def test_routes_leave_out_the_start_cells_centre():
