@@ -24,7 +24,7 @@ ROUTE_SPEED_CLIP = 5.0  # m/s: above any gait's speed; bounds a projection's jum
 # m: how far a skipped waypoint may lie off the straight line to the look-ahead goal. The trap's cells
 # are 0.94 x 0.5 m, so a path heading between a row and a diagonal zigzags by up to about 0.3 m, and at
 # 0.25 the goal stays at each zigzag's corner, where the ant slows. `dijkstra_planner.py
-# --corner-tolerances` lets the walks choose a looser one per cell (README, "Corrected metrics").
+# --corner-tolerances` lets the walks choose a looser one per cell (README, "The planner").
 CORNER_TOLERANCE = 0.25
 
 
