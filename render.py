@@ -24,7 +24,7 @@ import tyro  # noqa: E402
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.routes import CORNER_TOLERANCE  # noqa: E402
 from envs.symmetry import IDENTITY  # noqa: E402
-from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_waypoints  # noqa: E402
+from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_of_cell  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 
@@ -132,11 +132,11 @@ def main() -> None:
             far = sorted(reached, key=lambda c: -c["dist"])[:10]
             raise UserError(f"cell {tuple(args.cell)} was not reached by the plan; reachable cells include "
                             + ", ".join(str(tuple(c["index"])) for c in far) + f" ({len(reached)} in all)")
-    frames = render_route(opened.agent, layout, route_waypoints(target["path"]), camera=args.camera, seconds=args.seconds,
+    route = route_of_cell(target)        # the evaluator's reading of the cell: waypoints, frame, tolerance
+    frames = render_route(opened.agent, layout, route.waypoints, camera=args.camera, seconds=args.seconds,
                           width=args.width, height=args.height, fps=args.fps,
                           success_radius=opened.success_radius, lookahead=args.lookahead,
-                          seed=args.seed, frame=target.get("frame", IDENTITY),
-                          corner_tolerance=float(target.get("corner_tolerance", CORNER_TOLERANCE)))
+                          seed=args.seed, frame=route.frame, corner_tolerance=route.corner_tolerance)
     out = Path(args.out or f"results/video_{layout.name}.gif")
     save_gif(frames, out, args.fps)
     print(f"{out}: {len(frames)} frames to cell {tuple(target['index'])} ({out.stat().st_size / 1e6:.1f} MB)")
