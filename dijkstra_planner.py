@@ -130,13 +130,6 @@ class Args:
     add up a route's probes one edge at a time; these walks measure what a cell's score needs, the
     whole route within one episode, and they catch the routes where the ant turns over on the way.
     0: keep the cheapest frame's route (`merge_frame_plans`)"""
-    archive: Literal["targets", "landings"] = "targets"
-    """with --route-trials: what stands for a cell. targets: the route planned to it, walked best
-    (`choose_by_route_trials`). landings: the route, of any plan and to any cell, whose walks ended
-    inside it most often (`choose_by_landings`), as a QD archive keeps a solution where its evaluation
-    landed; cells no walk ended inside are left out. Where the episode is too short for a route (AntTrap's
-    far cells), it stands for the cell the ant gets to on the way, and the archive claims only cells the
-    walks got to (README, "The planner")"""
     runoff_routes: int = 0
     """with --route-trials: per cell, walk the best this many routes (among those whose walks ended
     inside the cell at least once, where two or more did) --runoff-trials times more, from starts of
@@ -528,8 +521,7 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
     Returns {label: {stat: array (n_cells,)}} over the plan's cell list, the `WALK_STATS`: walks that
     ended inside the cell, the mean first step within `success_radius` of its centre (a walk that
     never got there counts the episode length), the mean final distance (m) to the centre, walks that
-    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked. Also
-    "final_xy" (n_cells, trials, 2): where each walk ended (m), NaN where not walked."""
+    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells)
              if c["reached"] and (only is None or i in only.get(f, ()))]
@@ -537,8 +529,6 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
     res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius, seed=seed, progress=progress)
     T = layout.episode_length
     out = {f: {k: np.full(len(cells), np.nan) for k in WALK_STATS} for f, cells in plans.items()}
-    for f, cells in plans.items():
-        out[f]["final_xy"] = np.full((len(cells), trials, 2), np.nan)
     upset = res["fell"] | res["flipped"]
     for u, ((f, i), r) in enumerate(zip(units, routes)):
         xy, cell = res["final_xy"][u], np.array(r.cell)
@@ -547,14 +537,12 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
         out[f]["error"][i] = np.linalg.norm(xy - layout.cell_center(r.cell), axis=1).mean()
         out[f]["upset"][i] = upset[u].sum()
         out[f]["walks"][i] = trials
-        out[f]["final_xy"][i] = xy
     return out
 
 
 def pool_walks(a: dict[str, dict], b: dict[str, dict]) -> dict[str, dict]:
     """The walks of two `walk_frame_routes` calls over the same plans, as if walked in one: counts
-    add, means are weighted by the walks behind them; a cell walked in one call only keeps its stats;
-    the final positions of both are kept side by side (NaN where a call did not walk the cell)."""
+    add, means are weighted by the walks behind them; a cell walked in one call only keeps its stats."""
     out = {}
     for f in a:
         wa, wb = np.nan_to_num(a[f]["walks"]), np.nan_to_num(b[f]["walks"])
@@ -564,8 +552,6 @@ def pool_walks(a: dict[str, dict], b: dict[str, dict]) -> dict[str, dict]:
             for k in ("arrival", "error"):
                 pooled[k] = (np.nan_to_num(a[f][k]) * wa + np.nan_to_num(b[f][k]) * wb) / n
         out[f] = {k: np.where(n > 0, pooled[k], np.nan) for k in WALK_STATS}
-        if "final_xy" in a[f]:
-            out[f]["final_xy"] = np.concatenate([a[f]["final_xy"], b[f]["final_xy"]], axis=1)
     return out
 
 
@@ -606,69 +592,6 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
         merged[i] = dict(plans[best][i], route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
         chosen[best] += 1
     return merged, chosen
-
-
-def landing_options(layout: Layout, walks: dict[str, dict]) -> list[list[tuple]]:
-    """Per archive cell (the plans' cell order, flat index i * ny + j), every walked route of which at
-    least one walk ended inside it (`walk_frame_routes`'s "final_xy", clipped into the grid as the
-    descriptor is): tuples (plan label, index of the route's own cell, walks that ended inside this
-    cell, walks, mean distance (m) from the route's final positions to this cell's centre)."""
-    nx, ny = layout.resolution
-    centers = layout.cell_center(np.stack(np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij"), -1).reshape(-1, 2))
-    options = [[] for _ in range(nx * ny)]
-    for f, w in walks.items():
-        for i in np.flatnonzero(np.nan_to_num(w["walks"]) > 0):
-            xy = w["final_xy"][i]
-            xy = xy[np.isfinite(xy[:, 0])]
-            ends = layout.cell_of(xy) @ np.array([ny, 1])
-            for c, k in zip(*np.unique(ends, return_counts=True)):
-                options[c].append((f, int(i), int(k), len(xy), float(np.linalg.norm(xy - centers[c], axis=1).mean())))
-    return options
-
-
-def _landing_key(plans, option):
-    """Order of the routes that ended walks inside a cell: the larger share of walks ended inside,
-    then the smaller mean distance to its centre, then the cheaper route."""
-    f, i, inside, n, error = option
-    return (-inside / n, error, plans[f][i]["dist"])
-
-
-def runoff_landings(plans: dict[str, list[dict]], options: list[list[tuple]], n: int) -> dict[str, list[int]]:
-    """`runoff_routes` for `--archive landings`: per cell with two `landing_options` or more, the best
-    `n` by `_landing_key`, whichever cell each route was planned to; {label: [route cell index]}, a
-    route once however many cells it is a finalist for."""
-    out = {f: set() for f in plans}
-    for opts in options:
-        if len(opts) >= 2:
-            for f, i, *_ in sorted(opts, key=lambda o: _landing_key(plans, o))[:n]:
-                out[f].add(i)
-    return {f: sorted(v) for f, v in out.items()}
-
-
-def choose_by_landings(layout: Layout, plans: dict[str, list[dict]], walks: dict[str, dict],
-                       merged: list[dict]) -> tuple[list[dict], dict]:
-    """`--archive landings`: per cell, the route (of any plan, to any cell) whose walks ended inside it
-    most often (`_landing_key`, among the routes walked most often of those that ended inside it at
-    least once), as a QD archive keeps a solution where its evaluation landed. A route too long for
-    the episode thus stands for the cell the ant gets to on its way, not for the one it was planned to.
-    The record is the route's own (`target`: the cell it leads to; its tree `parent` only where that is
-    this cell) with this cell's index and centre and `route_trials` measured against this cell; a cell
-    no walk ended inside is left out of the archive (`reached` false)."""
-    options = landing_options(layout, walks)
-    cells, chosen = [], dict.fromkeys(plans, 0)
-    for c, (opts, record) in enumerate(zip(options, merged)):
-        if not opts:
-            cells.append(dict(record, reached=False, dist=None, parent=None, path=[]))
-            continue
-        most = max(o[3] for o in opts)
-        f, i, inside, n, error = min((o for o in opts if o[3] == most), key=lambda o: _landing_key(plans, o))
-        route = plans[f][i]
-        cells.append(dict(route, index=record["index"], center=record["center"], target=route["index"],
-                          parent=route["parent"] if i == c else None,
-                          route_trials={"in_cell": float(inside), "arrival": float(walks[f]["arrival"][i]),
-                                        "error": error, "upset": float(walks[f]["upset"][i]), "walks": float(n)}))
-        chosen[f] += 1
-    return cells, chosen
 
 
 def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
@@ -760,8 +683,6 @@ def main() -> None:
     if args.route_trials < 0 or args.runoff_routes < 0 or args.runoff_trials < 1:
         raise UserError(f"--route-trials and --runoff-routes must be 0 or more and --runoff-trials at least 1, got "
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
-    if args.archive == "landings" and not args.route_trials:
-        raise UserError("--archive landings keeps per cell the route whose walks ended inside it: give --route-trials too")
     if args.runoff_routes and not args.route_trials:
         raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
     tolerances = list(dict.fromkeys(float(t) for t in args.corner_tolerances))
@@ -826,15 +747,13 @@ def main() -> None:
         walk_time, runoff = time.time() - t1, None
         if args.runoff_routes:
             t2 = time.time()
-            finalists = (runoff_landings(plans, landing_options(layout, walks), args.runoff_routes)
-                         if args.archive == "landings" else runoff_routes(plans, walks, args.runoff_routes))
+            finalists = runoff_routes(plans, walks, args.runoff_routes)
             walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, args.runoff_trials, success_radius,
                                                         RUNOFF_SEED + args.seed, only=finalists))
             runoff = {"routes": args.runoff_routes, "trials": args.runoff_trials, "seed": RUNOFF_SEED + args.seed,
                       "cells": len(set().union(*finalists.values())),
                       "episodes": sum(map(len, finalists.values())) * args.runoff_trials, "wall_time_s": time.time() - t2}
-        cells, chosen = (choose_by_landings(layout, plans, walks, cells) if args.archive == "landings"
-                         else choose_by_route_trials(plans, walks, cells))
+        cells, chosen = choose_by_route_trials(plans, walks, cells)
         for f, n in chosen.items():
             frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(walks[f]["upset"]) / max(
                 np.nansum(walks[f]["walks"]), 1)))

@@ -56,11 +56,9 @@ PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage 
 
 @dataclass
 class Route:
-    """A way to reach `cell`: waypoints (k, 2) in metres, walked by the policy through the ant's
-    symmetry `frame` (envs/symmetry.py; "r0": the policy as it is), its look-ahead skipping waypoints
-    up to `corner_tolerance` m off its line (`follow_route`). The last waypoint is the cell's centre or,
-    in a plan made with `--archive landings`, that of a cell beyond, which the ant passes this one on
-    the way to when the episode ends."""
+    """A way to reach `cell`: waypoints (k, 2) in metres, the last one the cell's centre, walked by
+    the policy through the ant's symmetry `frame` (envs/symmetry.py; "r0": the policy as it is),
+    its look-ahead skipping waypoints up to `corner_tolerance` m off its line (`follow_route`)."""
     cell: tuple[int, int]
     waypoints: np.ndarray
     frame: str = IDENTITY
@@ -530,7 +528,7 @@ def main() -> None:
     table.setdefault(layout.name, {})[method] = row
     if method == METHOD:
         table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
-    if walked is not None and not walked.all():      # a landings archive is walked cells only
+    if walked is not None:
         sub = {k: v[walked] for k, v in res.items() if isinstance(v, np.ndarray)}
         walked_metrics, _, _ = corrected_metrics(layout, [c for c, w in zip(cells, walked) if w], sub, args.aggregate)
         table[layout.name][WALKED_METHOD] = {**walked_metrics, **common}

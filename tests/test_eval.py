@@ -203,27 +203,6 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
     assert sum(rows[ec.METHOD]["corner_tolerance"].values()) == len(reached)
 
 
-def test_a_landings_archive_holds_the_cells_the_walks_ended_in_and_the_evaluator_scores_them_there(tiny_plan, tmp_path):
-    d, ckpt = tiny_plan
-    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--frames", "r0", "mr90", "--route-trials", "2", "--runoff-routes", "2", "--runoff-trials", "1",
-             "--archive", "landings", "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
-    assert r.returncode == 0, r.stderr
-    plan = json.loads((tmp_path / "plan.json").read_text())
-    reached = [c for c in plan["cells"] if c["reached"]]
-    assert len(reached) >= 1 and sum(v["chosen_cells"] for v in plan["frames"].values()) == len(reached)
-    for c in reached:
-        t = c["route_trials"]
-        assert 1 <= t["in_cell"] <= t["walks"] and tuple(c["target"]) in {tuple(o["index"]) for o in plan["cells"]}
-    assert [r.cell for r in ec.routes_from_plan(plan)] == [tuple(c["index"]) for c in reached]
-    r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
-             str(tmp_path / "m.json"), "--figures", str(tmp_path))
-    assert r.returncode == 0, r.stderr
-    rows = json.loads((tmp_path / "m.json").read_text())["ant_trap"]
-    # every cell of the archive was walked into: no separate walked-cells row
-    assert rows[ec.METHOD]["evaluated_cells"] == len(reached) and ec.WALKED_METHOD not in rows
-
-
 def test_each_route_is_walked_through_its_frame():
     from envs.symmetry import frame_named
 
@@ -266,8 +245,6 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
      "give --route-trials too"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--corner-tolerances", "-1"],
      "--corner-tolerances must be"),
-    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--archive", "landings"],
-     "--archive landings keeps per cell"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan

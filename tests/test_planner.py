@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 import dijkstra_planner as dp
-import eval_corrected as ec
 from envs.layout import layout_from_dict
 
 BODY = 0.3   # clearance (m) the stand-in keeps from a wall's surface
@@ -403,46 +402,3 @@ def test_runoff_walks_the_best_routes_again_and_chooses_by_all_walks():
     # cell 3, walked twice each, by round 1 alone
     assert [c["frame"] for c in merged] == ["r90", "r0", "r0", "r0"]
     assert merged[1]["route_trials"]["walks"] == 8.0 and merged[3]["route_trials"]["walks"] == 2.0
-
-
-def test_landings_archive_keeps_per_cell_the_route_whose_walks_ended_inside_it():
-    row = layout_from_dict({
-        "name": "row", "walls": [], "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [4, 1]},
-        "resolution": [4, 1], "episode_length": 100, "task_reward": {"kind": "forward_velocity"}, "reward_offset": 0.0})
-    plans = {"a": frame_cells([0.0, 1.0, 2.0, 3.0], "r0"), "b": frame_cells([0.0, 1.5, 2.5, None], "r90")}
-    for p in plans.values():
-        for c in p:
-            c.update(center=row.cell_center(c["index"]).tolist(), parent=[0, 0] if c["reached"] else None)
-    nan = np.nan
-
-    def walks(ends, n):
-        """ends[i]: the x of route i's walks' final positions (all at y 0.5)."""
-        xy = np.full((4, 2, 2), nan)
-        for i, xs in enumerate(ends):
-            if xs:
-                xy[i, :, 0], xy[i, :, 1] = xs, 0.5
-        return {"in_cell": np.array([sum(int(x) == i for x in xs) if xs else nan for i, xs in enumerate(ends)]),
-                "arrival": np.full(4, 100.0), "error": np.zeros(4), "upset": np.zeros(4),
-                "walks": np.array(n, float), "final_xy": xy}
-    # a's route to cell 3 is too long for the episode: both its walks end in cell 2, at its centre
-    w = {"a": walks([[0.5, 0.5], [1.5, 1.5], [1.8, 2.2], [2.5, 2.5]], [2, 2, 2, 2]),
-         "b": walks([[0.5, 0.5], [1.5, 0.5], [2.3, 2.7], []], [2, 2, 2, nan])}
-    options = dp.landing_options(row, w)
-    assert sorted(options[2]) == [("a", 2, 1, 2, pytest.approx(0.5)), ("a", 3, 2, 2, 0.0), ("b", 2, 2, 2, pytest.approx(0.2))]
-    assert options[3] == []
-    # the best of each cell's routes by share inside, then distance to its centre: a route once
-    assert dp.runoff_landings(plans, options, 1) == {"a": [0, 1, 3], "b": []}
-    cells, chosen = dp.choose_by_landings(row, plans, w, dp.merge_frame_plans(plans)[0])
-    assert [c["reached"] for c in cells] == [True, True, True, False]     # no walk ended in cell 3
-    assert cells[2]["index"] == [2, 0] and cells[2]["target"] == [3, 0] and cells[2]["parent"] is None
-    assert cells[2]["center"] == [2.5, 0.5] and cells[2]["route_trials"]["in_cell"] == 2
-    assert cells[1]["target"] == [1, 0] and cells[1]["parent"] == [0, 0]
-    assert chosen == {"a": 3, "b": 0}
-    assert ec.route_of_cell(cells[2]).cell == (2, 0)                     # scored against the cell it stands for
-    assert ec.route_of_cell(cells[2]).waypoints[-1].tolist() == [3.0, 0.0]
-    # after a runoff, among the routes walked most often: b's route to 2, 3 of 4 walks inside, wins
-    # over a's lucky 2 of 2
-    w["b"]["final_xy"] = np.concatenate([w["b"]["final_xy"], np.full((4, 2, 2), nan)], axis=1)
-    w["b"]["final_xy"][2, 2:] = [[2.5, 0.5], [1.5, 0.5]]
-    w["b"]["walks"][2] = 4
-    assert dp.choose_by_landings(row, plans, w, dp.merge_frame_plans(plans)[0])[0][2]["target"] == [2, 0]
