@@ -35,7 +35,7 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.layout import layout_from_dict
-from envs.routes import CORNER_TOLERANCE, follow_route, preview_points
+from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
 from envs.reward import torso_up
 from policy import atomic_write, load_policy
@@ -93,7 +93,7 @@ class Args:
     """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
     figures: str = "results"
     """folder for the heatmaps"""
-    lookahead: float = 2.0
+    lookahead: float = LOOKAHEAD
     """steer toward the farthest waypoint within this distance (m) that cuts no corner. Keep it within
     the policy's training goal radius (3 m): the shipped policy walks fastest toward goals 1.5-2 m
     away and stands still before goals 4 m away (bench/carrot_speed.py)"""
@@ -254,7 +254,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
-                    lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
+                    lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
                     seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
                     progress: bool = True) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);

@@ -22,7 +22,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
-from envs.routes import CORNER_TOLERANCE  # noqa: E402
+from envs.routes import CORNER_TOLERANCE, LOOKAHEAD  # noqa: E402
 from envs.symmetry import IDENTITY  # noqa: E402
 from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_of_cell  # noqa: E402
 from policy import atomic_write  # noqa: E402
@@ -43,7 +43,7 @@ class Args:
     width: int = 320
     height: int = 240
     fps: int = 10
-    lookahead: float = 2.0
+    lookahead: float = LOOKAHEAD
     seed: int = 0
 
 
@@ -66,7 +66,7 @@ def add_marker(scene, pos, rgba, size=0.15) -> None:
 
 def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", seconds: float = 20.0,
                  width: int = 320, height: int = 240, fps: int = 10, success_radius: float = 0.5,
-                 lookahead: float = 2.0, pass_radius: float = PASS_RADIUS, seed: int = 0,
+                 lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, seed: int = 0,
                  frame: str = IDENTITY, corner_tolerance: float = CORNER_TOLERANCE) -> list[np.ndarray]:
     """Frames (H, W, 3) uint8 of one episode following `waypoints` (k, 2) with the policy, run
     through the ant's symmetry `frame` and with the look-ahead's `corner_tolerance` (m) as the

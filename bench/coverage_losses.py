@@ -31,7 +31,7 @@ sys.path.insert(0, str(ROOT))
 from envs import run_cli  # noqa: E402
 from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan  # noqa: E402
+from eval_corrected import LOOKAHEAD, corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 
@@ -42,7 +42,7 @@ class Args:
     """default: the plan's"""
     num_evals: int = 2
     seed: int = 0
-    lookahead: float = 2.0
+    lookahead: float = LOOKAHEAD
     pass_radius: float = 0.5
     route_actions: str = "mean"
     no_walls: bool = False

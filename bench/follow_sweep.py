@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import run_cli  # noqa: E402
-from eval_corrected import (PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,  # noqa: E402
+from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,  # noqa: E402
                             routes_from_plan)
 from policy import atomic_write  # noqa: E402
 
@@ -60,7 +60,7 @@ def main() -> None:
     for name, value in settings:
         layout = replace(p.layout, episode_length=value) if name == "episode_length" else p.layout
         walked = [replace(r, corner_tolerance=value) for r in routes] if name == "corner_tolerance" else routes
-        controller = RouteController(p.agent, walked, PASS_RADIUS, value if name == "lookahead" else 2.0)
+        controller = RouteController(p.agent, walked, PASS_RADIUS, value if name == "lookahead" else LOOKAHEAD)
         res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=p.success_radius,
                              progress=False)
         metrics, _, _ = corrected_metrics(p.layout, [r.cell for r in routes], res, "mean")

@@ -27,7 +27,7 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from eval_corrected import (PASS_RADIUS, RouteController, evaluate_units, open_plan, route_legs,  # noqa: E402
+from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, evaluate_units, open_plan, route_legs,  # noqa: E402
                             routes_from_plan)
 from policy import atomic_write  # noqa: E402
 
@@ -42,7 +42,7 @@ class Args:
     milestone: float = 4.0
     goal_bins: tuple[float, ...] = (0, 1, 1.5, 2.01)
     """bin edges of the handed goal's distance (m) for the speed on the way"""
-    lookahead: float = 2.0
+    lookahead: float = LOOKAHEAD
     out: str | None = None
     """default bench/results/route_lengths_<env>.json"""
 

@@ -37,7 +37,7 @@ from envs import ACT_DIM, run_cli  # noqa: E402
 from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.reward import torso_up  # noqa: E402
 from envs.symmetry import FRAMES  # noqa: E402
-from eval_corrected import (PASS_RADIUS, RouteController, act_in_frames, evaluate_units, open_plan,  # noqa: E402
+from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, act_in_frames, evaluate_units, open_plan,  # noqa: E402
                             route_legs, routes_from_plan)
 from policy import atomic_write  # noqa: E402
 
@@ -114,9 +114,9 @@ def main() -> None:
     cells = np.array([r.cell for r in routes])
     length = np.array([route_legs(p.layout.start, r.waypoints).sum() for r in routes])
     if args.on_stall == "none":
-        ctl = RouteController(p.agent, routes, PASS_RADIUS, 2.0)
+        ctl = RouteController(p.agent, routes, PASS_RADIUS, LOOKAHEAD)
     else:
-        ctl = StallController(p.agent, routes, PASS_RADIUS, 2.0, on_stall=args.on_stall,
+        ctl = StallController(p.agent, routes, PASS_RADIUS, LOOKAHEAD, on_stall=args.on_stall,
                               stall_steps=args.stall_steps, stall_move=args.stall_move)
     res = evaluate_units(ctl, p.layout, np.array([r.waypoints[-1] for r in routes]), args.evals,
                          success_radius=p.success_radius)

@@ -26,6 +26,10 @@ ROUTE_SPEED_CLIP = 5.0  # m/s: above any gait's speed; bounds a projection's jum
 # 0.25 the goal stays at each zigzag's corner, where the ant slows. `dijkstra_planner.py
 # --corner-tolerances` lets the walks choose a looser one per cell (README, "The planner").
 CORNER_TOLERANCE = 0.25
+# m: how far ahead along a route the goal is handed on, in training and evaluation alike. The shipped
+# policy walks fastest toward goals 1.5-2 m away (bench/carrot_speed.py), and on the trap's plan 2 m
+# beats 1.5-2.5 m (BENCHMARKS.md, "Corner tolerances").
+LOOKAHEAD = 2.0
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
@@ -123,7 +127,7 @@ class RouteGoals:
     `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`.
     """
 
-    def __init__(self, vec, max_route_cells: int = 12, lookahead: float = 2.0, pass_radius: float = 0.5,
+    def __init__(self, vec, max_route_cells: int = 12, lookahead: float = LOOKAHEAD, pass_radius: float = 0.5,
                  hold_steps: int = 0, seed: int = 0, preview: bool = False):
         if vec.sims.resample_goal_on_success:
             raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
