@@ -22,8 +22,7 @@ import torch  # noqa: E402
 import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
-from envs.routes import CORNER_TOLERANCE, LOOKAHEAD  # noqa: E402
-from envs.symmetry import IDENTITY  # noqa: E402
+from envs.routes import LOOKAHEAD  # noqa: E402
 from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_of_cell  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -64,13 +63,12 @@ def add_marker(scene, pos, rgba, size=0.15) -> None:
     scene.ngeom += 1
 
 
-def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", seconds: float = 20.0,
+def render_route(agent, layout, route: Route, *, camera: str = "top", seconds: float = 20.0,
                  width: int = 320, height: int = 240, fps: int = 10, success_radius: float = 0.5,
-                 lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, seed: int = 0,
-                 frame: str = IDENTITY, corner_tolerance: float = CORNER_TOLERANCE) -> list[np.ndarray]:
-    """Frames (H, W, 3) uint8 of one episode following `waypoints` (k, 2) with the policy, run
-    through the ant's symmetry `frame` and with the look-ahead's `corner_tolerance` (m) as the
-    plan's cell says (envs/symmetry.py, envs/routes.py)."""
+                 lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, seed: int = 0) -> list[np.ndarray]:
+    """Frames (H, W, 3) uint8 of one episode following `route` with the policy as the evaluator
+    does: its waypoints, through its symmetry frame, with its look-ahead's corner tolerance."""
+    waypoints = route.waypoints
     sims = AntGoalSims(layout, 1, success_radius=success_radius)
     sims.seed([seed])
     sims.reset(goals=waypoints[:1])
@@ -89,8 +87,7 @@ def render_route(agent, layout, waypoints: np.ndarray, *, camera: str = "top", s
         cam.distance, cam.elevation, cam.azimuth = 6.0, -35.0, 90.0
     steps = min(layout.episode_length, int(seconds / sims.dt))
     every = max(1, round(1.0 / (fps * sims.dt)))
-    controller = RouteController(agent, [Route((0, 0), waypoints, frame, corner_tolerance)], pass_radius,
-                                 lookahead)   # the evaluator's
+    controller = RouteController(agent, [route], pass_radius, lookahead)   # the evaluator's
     only = np.zeros(1, dtype=int)        # the one sim, following route 0
     controller.begin(sims, only)
     frames = []
@@ -133,10 +130,10 @@ def main() -> None:
             raise UserError(f"cell {tuple(args.cell)} was not reached by the plan; reachable cells include "
                             + ", ".join(str(tuple(c["index"])) for c in far) + f" ({len(reached)} in all)")
     route = route_of_cell(target)        # the evaluator's reading of the cell: waypoints, frame, tolerance
-    frames = render_route(opened.agent, layout, route.waypoints, camera=args.camera, seconds=args.seconds,
+    frames = render_route(opened.agent, layout, route, camera=args.camera, seconds=args.seconds,
                           width=args.width, height=args.height, fps=args.fps,
                           success_radius=opened.success_radius, lookahead=args.lookahead,
-                          seed=args.seed, frame=route.frame, corner_tolerance=route.corner_tolerance)
+                          seed=args.seed)
     out = Path(args.out or f"results/video_{layout.name}.gif")
     save_gif(frames, out, args.fps)
     print(f"{out}: {len(frames)} frames to cell {tuple(target['index'])} ({out.stat().st_size / 1e6:.1f} MB)")

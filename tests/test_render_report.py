@@ -7,6 +7,7 @@ import pytest
 
 import report
 from envs import load_layout
+from eval_corrected import Route
 from policy import Agent
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -16,7 +17,7 @@ def test_render_frames_are_images():
     import render
     layout = load_layout("ant_trap")
     try:
-        frames = render.render_route(Agent(), layout, np.array([[0.5, 0.25], [1.4, 0.25]]), seconds=0.5,
+        frames = render.render_route(Agent(), layout, Route((0, 0), np.array([[0.5, 0.25], [1.4, 0.25]])), seconds=0.5,
                                      width=96, height=72, fps=10)
     except Exception as e:   # no GL backend on this machine: say so rather than fail
         pytest.skip(f"no OpenGL backend for MuJoCo here ({e})")
