@@ -45,7 +45,8 @@ Probes run batched in the vector env. Async mode (default) settles a node as soo
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
 ended ones free, so hundreds of probes run together; frontier mode pops every node within `band`
 of the smallest distance and waits for their probes; `--mode exact` pops one node at a time.
-Probe results are journaled (runs/plan_<env>.journal.jsonl); `--resume` replays them and goes on.
+Probe results are journaled (runs/plan_<env>.journal.jsonl), and so are the walks of `--route-trials`
+and of the runoff (runs/plan_<env>.walks.jsonl, .runoff.jsonl); `--resume` replays them and goes on.
 """
 from __future__ import annotations
 
@@ -178,9 +179,10 @@ class Args:
     seed: int = 0
     """seed of the start state's reset noise"""
     resume: bool = False
-    """replay the journal of an interrupted run and continue it"""
+    """replay the journals of an interrupted run (probes, walks, runoff) and continue it"""
     journal: str | None = None
-    """probe journal; default runs/plan_<env>.journal.jsonl"""
+    """probe journal; default runs/plan_<env>.journal.jsonl. The walks' journals go beside it
+    (<name>.walks.jsonl, <name>.runoff.jsonl)"""
 
 
 @dataclass
@@ -514,19 +516,22 @@ def with_corner_tolerances(plans: dict[str, list[dict]], tolerances: list[float]
 
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
                       seed: int = ROUTE_TRIAL_SEED, progress: bool = True,
-                      only: dict[str, list[int]] | None = None) -> dict[str, dict]:
+                      only: dict[str, list[int]] | None = None, journal: Path | None = None,
+                      resume: bool = False) -> dict[str, dict]:
     """Walk each plan's route to each cell it reached (or, with `only`, to the cells {label: [cell
     index]} given) `trials` times from the start, in the plan's frame, as the evaluator does (its
     look-ahead, the final cell held to the episode's end), with the reset noise of seed stream `seed`.
     Returns {label: {stat: array (n_cells,)}} over the plan's cell list, the `WALK_STATS`: walks that
     ended inside the cell, the mean first step within `success_radius` of its centre (a walk that
     never got there counts the episode length), the mean final distance (m) to the centre, walks that
-    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked."""
+    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked.
+    With a `journal` the walks are journaled, and with `resume` read back (`evaluate_units`)."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells)
              if c["reached"] and (only is None or i in only.get(f, ()))]
     routes = [route_of_cell(plans[f][i]) for f, i in units]
-    res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius, seed=seed, progress=progress)
+    res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius, seed=seed, progress=progress,
+                          journal=journal, resume=resume)
     T = layout.episode_length
     out = {f: {k: np.full(len(cells), np.nan) for k in WALK_STATS} for f, cells in plans.items()}
     upset = res["fell"] | res["flipped"]
@@ -743,13 +748,16 @@ def main() -> None:
     route_trials = None
     if args.route_trials:
         t1 = time.time()
-        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, ROUTE_TRIAL_SEED + args.seed)
+        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, ROUTE_TRIAL_SEED + args.seed,
+                                  journal=journal.with_name(f"{stem}.walks.jsonl"), resume=args.resume)
         walk_time, runoff = time.time() - t1, None
         if args.runoff_routes:
             t2 = time.time()
             finalists = runoff_routes(plans, walks, args.runoff_routes)
             walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, args.runoff_trials, success_radius,
-                                                        RUNOFF_SEED + args.seed, only=finalists))
+                                                        RUNOFF_SEED + args.seed, only=finalists,
+                                                        journal=journal.with_name(f"{stem}.runoff.jsonl"),
+                                                        resume=args.resume))
             runoff = {"routes": args.runoff_routes, "trials": args.runoff_trials, "seed": RUNOFF_SEED + args.seed,
                       "cells": len(set().union(*finalists.values())),
                       "episodes": sum(map(len, finalists.values())) * args.runoff_trials, "wall_time_s": time.time() - t2}

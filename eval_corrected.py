@@ -38,6 +38,7 @@ from envs.layout import layout_from_dict
 from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
 from envs.reward import torso_up
+from episode_journal import EpisodeJournal, fingerprint
 from policy import atomic_write, load_policy
 
 METHOD = "GCRL + Dijkstra"
@@ -116,6 +117,11 @@ class Args:
     batch: int = 256
     nthread: int = 2
     seed: int = 0
+    resume: bool = False
+    """read back the episodes a stopped run of the same evaluation journaled, and run the rest"""
+    journal: str | None = None
+    """episode journal (`episode_journal`), deleted once the outputs are written; default beside --out,
+    <its name>.<env>[_<method>].journal.jsonl"""
 
 
 
@@ -163,6 +169,11 @@ class RouteController:
         """The goals (n, 2), m, handed to envs `a` at torsos `xy`: their routes' waypoints `goal_i`."""
         return self.wps[a, goal_i]
 
+    def journal_key(self) -> list:
+        """What decides the actions: the policy's weights, the routes and the following rule."""
+        return [self.agent.state_dict(), [(r.cell, r.waypoints, r.frame, r.corner_tolerance) for r in self.routes],
+                self.pass_radius, self.lookahead, self.route_actions, self.hold_radius]
+
 
 def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
     """The policy's actions (n, 8) for observations (n, d), each row through its symmetry `frames[i]`
@@ -184,7 +195,7 @@ def episode_seed(seed: int, unit: int, k: int, shared_noise: bool) -> int:
 
 def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
                    seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
-                   progress: bool = True) -> dict:
+                   progress: bool = True, journal: str | Path | None = None, resume: bool = False) -> dict:
     """Run each of U ways to reach a cell (targets (U, 2): the cell's point, m) in `num_evals` envs.
 
     `controller.begin(sims, units)` is told which unit runs in each env of a batch after the reset;
@@ -196,7 +207,12 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     not end the episode, so a flipped ant lies there to the end), arrival (U, N): the first step
     with the torso within the success radius of the target (-1: never); flip_step (U, N): the first
     step with the torso upside down (-1: never; it may right itself again); final_z (U, N): the torso's
-    height at the end (m; for a fall, where it left the healthy range); env_steps, the steps simulated.
+    height at the end (m; for a fall, where it left the healthy range); env_steps, the steps behind
+    these results; replayed_episodes, how many of them were read back from the journal.
+
+    With a `journal` path every finished batch is appended to it (`episode_journal`), and with
+    `resume` the batches it holds are read back, not simulated again; the controller then needs a
+    `journal_key()` (what decides its actions) for the journal's fingerprint.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     U, N, T = len(targets), num_evals, layout.episode_length
@@ -211,13 +227,31 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
+    log = None
+    if journal is not None:
+        key = fingerprint(controller.journal_key(), layout.to_dict(), targets, N, seed, shared_noise, sims.num,
+                          success_radius)
+        log = EpisodeJournal(journal, key, len(episodes), resume)
     bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
                dynamic_ncols=True)
+    replayed = 0
+    results = {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival, "flipped": flipped,
+               "flip_step": flip_step, "final_z": final_z}
     try:
         for lo in range(0, len(episodes), sims.num):
             chunk = episodes[lo:lo + sims.num]
+            units, evals = np.array(chunk).T
+            if log is not None and lo in log.done:
+                for name, values in log.done[lo].items():
+                    if name == "env_steps":
+                        env_steps += int(values)
+                    else:
+                        results[name][units, evals] = values
+                replayed += len(chunk)
+                bar.update(len(chunk))
+                continue
+            steps_before = env_steps
             idx = np.arange(len(chunk))
-            units = np.array([u for u, _ in chunk])
             sims.seed([episode_seed(seed, u, k, shared_noise) for u, k in chunk], idx)
             sims.reset(idx, goals=targets[units])
             controller.begin(sims, units)
@@ -245,25 +279,29 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
                 flipped[u, k] = alive[e] and up[e] < 0.0
                 flip_step[u, k], final_z[u, k] = upturned[e], qpos[e, 2]
+            if log is not None:
+                log.record(lo, {**{name: values[units, evals] for name, values in results.items()},
+                                "env_steps": env_steps - steps_before})
             bar.update(len(chunk))
     finally:
         bar.close()
         sims.close()
-    return {"objective": objective, "final_xy": final_xy, "fell": fell, "flipped": flipped, "arrival": arrival,
-            "flip_step": flip_step, "final_z": final_z, "env_steps": env_steps}
+        if log is not None:
+            log.close()
+    return {**results, "env_steps": env_steps, "replayed_episodes": replayed}
 
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
                     seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, journal: str | Path | None = None, resume: bool = False) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(agent, routes, pass_radius, lookahead, route_actions)
     return evaluate_units(controller, layout, targets, num_evals,
                           success_radius=success_radius, seed=seed, shared_noise=shared_noise, batch=batch,
-                          nthread=nthread, progress=progress)
+                          nthread=nthread, progress=progress, journal=journal, resume=resume)
 
 
 def filled_cells(layout: Layout, archive) -> np.ndarray:
@@ -514,14 +552,19 @@ def main() -> None:
         archive_units(args) if args.archive else plan_units(args))
     if args.env is not None and load_layout(args.env) != layout:
         raise UserError(f"'{args.archive or args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
+    tag = layout.name if method == METHOD else f"{layout.name}_{method.lower().replace('-', '_')}"
+    journal = Path(args.journal or Path(args.out).with_name(f"{Path(args.out).stem}.{tag}.journal.jsonl"))
+    if args.resume and not journal.exists():
+        raise UserError(f"--resume: no journal at {journal}")
     t0 = time.time()
     res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
                          seed=args.seed, shared_noise=args.shared_noise, batch=args.batch,
-                         nthread=args.nthread)
+                         nthread=args.nthread, journal=journal, resume=args.resume)
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
     common = {"num_evals": args.num_evals, "aggregate": args.aggregate, "episode_length": layout.episode_length,
-              **source, "wall_time_s": wall, "reset_noise": "shared" if args.shared_noise else "independent"}
+              **source, "wall_time_s": wall, "reset_noise": "shared" if args.shared_noise else "independent",
+              **({"resumed_episodes": res["replayed_episodes"]} if res["replayed_episodes"] else {})}
     row = {**metrics, **common}
     out = Path(args.out)
     table = json.loads(out.read_text()) if out.exists() else {}
@@ -534,8 +577,8 @@ def main() -> None:
         table[layout.name][WALKED_METHOD] = {**walked_metrics, **common}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
-    tag = layout.name if method == METHOD else f"{layout.name}_{method.lower().replace('-', '_')}"
     figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
+    journal.unlink(missing_ok=True)        # everything it held is in the outputs now
     print(json.dumps({layout.name: {method: row}}, indent=2))
     print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, figs)))
 

@@ -252,6 +252,10 @@ class EliteController:
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         return self.policies.act(self.weights[torch.as_tensor(a)], policy_observation(sims, a))
 
+    def journal_key(self) -> list:
+        """What decides the actions: the network's shape and every elite's parameters."""
+        return [self.policies.obs_dim, self.policies.act_dim, self.policies.hidden, self.solutions]
+
 
 # --- a run: archive, checkpoint, resume, log -------------------------------------------------------
 
