@@ -316,9 +316,11 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
                       aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
     """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny).
 
-    cells[u] is the cell unit u set out to reach (its centre is the DEM's target)."""
+    cells[u] is the cell unit u set out to reach (its centre is the DEM's target). An episode whose
+    objective and final xy are NaN is left out of its cell's aggregate and DEM (a what-if of
+    bench/dem_frontier.py; every cell needs one episode at least)."""
     from ribs.archives import GridArchive
-    agg = np.mean if aggregate == "mean" else np.median
+    agg = np.nanmean if aggregate == "mean" else np.nanmedian
     offset = layout.reward_offset * layout.episode_length
     archive = GridArchive(solution_dim=1, dims=list(layout.resolution),
                           ranges=list(zip(layout.low, layout.high)), qd_score_offset=-offset)
@@ -327,7 +329,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     if len(cells):
         archive.add(solution=np.arange(len(cells))[:, None], objective=obj, measures=meas)
     centers = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
-    err = np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2).mean(axis=1) if len(cells) else np.zeros(0)
+    err = np.nanmean(np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2), axis=1) if len(cells) else np.zeros(0)
     dem_grid = np.full(layout.resolution, np.nan)
     for c, e in zip(cells, err):
         dem_grid[tuple(c)] = e

@@ -49,6 +49,25 @@ def test_metrics_on_known_results():
     assert m_med["filled_cells"] == 2
 
 
+def test_episodes_given_as_nan_are_left_out_of_their_cells_aggregate():
+    layout = load_layout("ant_trap")
+    cells = [(0, 16), (5, 5)]
+    c0, c1 = (layout.cell_center(c) for c in cells)
+    far = c0 + [4.0, 0.0]                                   # an episode that ended 4 m away, in another cell
+    res = {"objective": np.array([[10.0, -90.0], [5.0, 7.0]]), "final_xy": np.stack([[c0, far], [c1, c1]]),
+           "fell": np.zeros((2, 2), bool), "flipped": np.zeros((2, 2), bool), "arrival": np.zeros((2, 2), int)}
+    m, _, _ = ec.corrected_metrics(layout, cells, res)
+    assert m["dem"] == pytest.approx(1.0)                   # (0 + 4) / 2 for cell 0, 0 for cell 1
+    left_out = {**res, "objective": np.array([[10.0, np.nan], [5.0, 7.0]]),
+                "final_xy": np.stack([[c0, [np.nan, np.nan]], [c1, c1]])}
+    alike = {**res, "objective": np.array([[10.0, 10.0], [5.0, 7.0]]), "final_xy": np.stack([[c0, c0], [c1, c1]])}
+    m_out, a_out, _ = ec.corrected_metrics(layout, cells, left_out)
+    m_alike, a_alike, _ = ec.corrected_metrics(layout, cells, alike)
+    for k in ("coverage", "qd_score", "best", "dem", "filled_cells"):
+        assert m_out[k] == pytest.approx(m_alike[k]), k
+    assert m_out["dem"] == 0.0 and ec.filled_cells(layout, a_out)[0, 16]
+
+
 def test_evaluate_routes_runs_full_episodes():
     layout = load_layout("ant_trap")
     torch.manual_seed(0)

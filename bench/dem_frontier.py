@@ -1,0 +1,141 @@
+"""Coverage against DEM: the corrected metrics of a plan's cells kept by how well the planner's walks did.
+
+    python bench/dem_frontier.py --plan results/plan_ant_trap.json --num-evals 50
+
+The table's main row scores every cell the planner mapped. On AntTrap most of the DEM comes from
+cells whose routes are too long for the 250-step episode: the ant is still on its way when the
+episode ends. Leaving such cells out lowers the DEM and loses the cells that their routes' episodes
+filled on the way. This runs the table's episodes once (`eval_corrected.evaluate_routes`, the
+evaluator's rule and seeds, so the first row equals the table's), then scores subsets of the cells chosen by
+the planner's own walks (`route_trials` in the plan, walked from reset noise the evaluator never
+uses): the share of walks that ended inside the cell, and their mean arrival step (a walk that never
+arrived counts the episode length). A last row, a what-if and not a score, leaves out the episodes
+that fell or ended on the ant's back (each cell's mean over its other episodes): what a policy that
+never turned over would give with the same routes. Writes a JSON of the rows and a PNG of coverage
+against DEM with the paper's point (`--out`, `--png`). The episodes are journaled (`--journal`; `--resume`).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import UserError, run_cli  # noqa: E402
+from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write  # noqa: E402
+
+
+@dataclass
+class Args:
+    plan: str = "results/plan_ant_trap.json"
+    ckpt: str | None = None
+    """default: the plan's"""
+    num_evals: int = 50
+    seed: int = 0
+    inside_shares: tuple[float, ...] = (0.5, 0.75, 1.0)
+    """keep the cells whose planner walks ended inside them in at least this share of the walks"""
+    arrival_steps: tuple[int, ...] = (200, 150, 100)
+    """keep the cells whose planner walks arrived within this many steps on average"""
+    aggregate: str = "mean"
+    """per cell, over its episodes: "mean" (the table's) or "median" (QDax's), as `eval_corrected.py --aggregate`"""
+    journal: str | None = None
+    """default runs/dem_frontier_<env>.journal.jsonl"""
+    resume: bool = False
+    out: str = "bench/results/dem_frontier.json"
+    png: str | None = None
+    """default: --out with .png"""
+
+
+def subsets(walks: list[dict], inside_shares, arrival_steps) -> dict[str, np.ndarray]:
+    """{label: bool mask over the plan's reached cells} from each cell's planner walks (`route_trials`)."""
+    share = np.array([w["in_cell"] / w["walks"] for w in walks])
+    arrival = np.array([w["arrival"] for w in walks])
+    out = {"every mapped cell (the table's row)": np.ones(len(walks), dtype=bool),
+           "walks ended inside at least once (walked cells)": share > 0}
+    for q in inside_shares:
+        out[f"walks ended inside >= {q:.0%}"] = share >= q - 1e-9
+    for a in arrival_steps:
+        out[f"walks arrived by step {a} on average"] = arrival <= a
+    return out
+
+
+def without_upsets(layout, cells: list, res: dict, aggregate: str) -> dict:
+    """The what-if row: every cell scored on its episodes that neither fell nor ended on the ant's back
+    (given to `corrected_metrics` as NaN; a cell with no other episode is left out)."""
+    upset = res["fell"] | res["flipped"]
+    units = np.flatnonzero(~upset.all(axis=1))
+    sub = {k: v[units] for k, v in res.items() if isinstance(v, np.ndarray)}
+    sub["objective"] = np.where(upset[units], np.nan, sub["objective"])
+    sub["final_xy"] = np.where(upset[units][..., None], np.nan, sub["final_xy"])
+    m, _, _ = corrected_metrics(layout, [cells[u] for u in units], sub, aggregate)
+    return {"subset": "what-if: episodes that fell or turned over left out", **{
+        k: m[k] for k in ("coverage", "dem", "filled_cells", "evaluated_cells", "arrived_cells", "dem_arrived_cells",
+                          "qd_score")}}
+
+
+def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for r in rows:
+        ax.plot(r["dem"], 100 * r["coverage"], "o", color="tab:blue")
+        ax.annotate(f"{r['subset']} ({r['evaluated_cells']})", (r["dem"], 100 * r["coverage"]), fontsize=7,
+                    xytext=(4, 3), textcoords="offset points")
+    ax.plot(paper[3], paper[1], "*", color="tab:red", ms=12, label="the paper (Brax), GCRL + Dijkstra")
+    ax.set_xlabel("DEM (m)")
+    ax.set_ylabel("corrected coverage (%)")
+    ax.set_xlim(0, 1.5 * max(max(r["dem"] for r in rows), paper[3]))     # room for the labels
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    torch.set_num_threads(1)
+    if args.aggregate not in ("mean", "median"):
+        raise UserError(f"--aggregate must be mean or median, got '{args.aggregate}'")
+    p = open_plan(args.plan, args.ckpt)
+    reached = [c for c in p.plan["cells"] if c["reached"]]
+    if not reached or not all("route_trials" in c for c in reached):
+        raise UserError(f"'{args.plan}' has no planner walks: make it with dijkstra_planner.py --route-trials")
+    routes = routes_from_plan(p.plan)
+    journal = Path(args.journal or f"runs/dem_frontier_{p.layout.name}.journal.jsonl")
+    res = evaluate_routes(p.agent, p.layout, routes, args.num_evals, success_radius=p.success_radius,
+                          seed=args.seed, journal=journal, resume=args.resume)
+    cells = [r.cell for r in routes]
+    rows = []
+    for label, keep in subsets([c["route_trials"] for c in reached], args.inside_shares, args.arrival_steps).items():
+        sub = {k: v[keep] for k, v in res.items() if isinstance(v, np.ndarray)}
+        m, _, _ = corrected_metrics(p.layout, [c for c, k in zip(cells, keep) if k], sub, args.aggregate)
+        rows.append({"subset": label, **{k: m[k] for k in ("coverage", "dem", "filled_cells", "evaluated_cells",
+                                                          "arrived_cells", "dem_arrived_cells", "qd_score")}})
+        print(f"{label:50s} {m['evaluated_cells']:5d} cells  coverage {m['coverage']:.2%}  DEM {m['dem']:.2f}")
+    rows.append(without_upsets(p.layout, cells, res, args.aggregate))
+    print(f"{rows[-1]['subset']:50s} {rows[-1]['evaluated_cells']:5d} cells  coverage {rows[-1]['coverage']:.2%}  "
+          f"DEM {rows[-1]['dem']:.2f}")
+    paper = PAPER_TABLE.get(p.layout.name, {}).get(METHOD)
+    out = Path(args.out)
+    atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(
+        {"plan": args.plan, "ckpt": p.ckpt, "env": p.layout.name, "num_evals": args.num_evals, "seed": args.seed,
+         "aggregate": args.aggregate,
+         "paper": {"coverage": paper[1] / 100, "dem": paper[3]} if paper else None, "rows": rows}, indent=2) + "\n"))
+    png = Path(args.png or out.with_suffix(".png"))
+    if paper:
+        plot(rows, paper, f"{p.layout.name}: {args.plan}, {args.num_evals} evaluations per cell, {args.aggregate}", png)
+    print(f"-> {out}" + (f", {png}" if paper else ""))
+
+
+if __name__ == "__main__":
+    run_cli(main)
