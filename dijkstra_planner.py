@@ -66,7 +66,7 @@ from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.routes import CORNER_TOLERANCE
-from envs.symmetry import FRAMES, frame_named, in_frame
+from envs.symmetry import frame_names, in_frame
 from policy import atomic_write, load_policy
 
 WALK_STATS = ("in_cell", "arrival", "error", "upset", "walks")     # what `walk_frame_routes` measures per route
@@ -695,7 +695,7 @@ def main() -> None:
         raise UserError(f"--corner-tolerances must be one or more distances of 0 m or more, got {args.corner_tolerances}")
     if len(tolerances) > 1 and not args.route_trials:
         raise UserError("several --corner-tolerances are chosen among by walking: give --route-trials too")
-    frames = [f.name for f in FRAMES] if "all" in args.frames else list(dict.fromkeys(args.frames))
+    frames = frame_names(args.frames)
     if args.start_seeds < 1:
         raise UserError(f"--start-seeds must be at least 1, got {args.start_seeds}")
     if args.route_trials and len(frames) * args.start_seeds * len(tolerances) < 2:
@@ -717,8 +717,6 @@ def main() -> None:
     journals = {label: journal if not several else
                 journal.with_name(stem + ("" if s == args.seed else f".seed{s}") + f".{name}.journal.jsonl")
                 for s, name, label in plan_keys}
-    for name in frames:
-        frame_named(name)          # an unknown name fails here, before any probe runs
     # a resumed run may have stopped before some plans began: those start afresh, but with no
     # journal at all the paths are wrong
     if args.resume and not any(path.exists() for path in journals.values()):

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.routes import RouteGoals
-from envs.symmetry import FRAMES, IDENTITY, FramedVectorEnv
+from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
 from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy, widen
@@ -233,7 +233,7 @@ def main() -> None:
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
                           preview=args.route_preview)
-    frames = tuple(f.name for f in FRAMES) if args.frames == ("all",) else args.frames
+    frames = tuple(frame_names(args.frames))
     if frames != (IDENTITY,):
         envs = FramedVectorEnv(envs, frames)
     agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden)

@@ -141,6 +141,19 @@ def frame_named(name: str) -> Frame:
     raise UserError(f"unknown frame '{name}': one of {', '.join(f.name for f in FRAMES)}")
 
 
+def frame_names(names) -> list[str]:
+    """The frames a `--frames` option names: all 8 where it says "all", else its names in order,
+    each once; an unknown name raises `UserError`."""
+    if "all" in names:
+        return [f.name for f in FRAMES]
+    names = list(dict.fromkeys(names))
+    for name in names:
+        frame_named(name)
+    if not names:
+        raise UserError("--frames needs at least one frame, or 'all'")
+    return names
+
+
 class FramedAgent:
     """A policy run through a symmetry: `act(obs) = frame.action_back(agent.act(frame.obs(obs)))`."""
 

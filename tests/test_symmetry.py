@@ -97,3 +97,12 @@ def test_a_framed_vector_env_sees_and_acts_through_each_envs_frame():
         np.testing.assert_allclose(r_framed, r_raw)
     assert not np.allclose(obs_framed[1], obs_raw[1])   # a turned frame does change what env 1 sees
     raw.close(), framed.close()
+
+
+def test_frame_names_expand_all_anywhere_and_keep_each_frame_once():
+    from envs import UserError
+    from envs.symmetry import FRAMES, frame_names
+    assert frame_names(["all"]) == frame_names(["r0", "all"]) == [f.name for f in FRAMES]
+    assert frame_names(["mr90", "r0", "mr90"]) == ["mr90", "r0"]
+    with pytest.raises(UserError, match="unknown frame 'r45'"):
+        frame_names(["r0", "r45"])
