@@ -25,7 +25,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
-from envs.routes import RouteGoals
+from envs.routes import CORNER_TOLERANCE, RouteGoals
 from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
@@ -111,6 +111,10 @@ class Args:
     """with --route-goals, the policy also sees the route's point after its goal (envs/routes.py,
     `preview_points`), so it can tell a corner from the route's end; --init-from a policy without
     it adds the inputs with zero weights (policy.widen)"""
+    route_corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
+    """with --route-goals, m: how far off its line the look-ahead may skip a waypoint
+    (`envs.routes.follow_route`); with several, each route draws one, as the planner's walks give each
+    evaluated cell its own (`dijkstra_planner.py --corner-tolerances`)"""
     frames: tuple[str, ...] = ("r0",)
     """the ant's symmetries to train in (envs/symmetry.py; "all" for the 8): env i runs through
     frame i mod their number, as the planner and evaluator run the policy through them"""
@@ -199,6 +203,9 @@ def main() -> None:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
     if args.reward.route_progress and not args.route_goals:
         raise UserError("--reward.route-progress needs --route-goals: it pays the speed along a route")
+    if not args.route_corner_tolerances or min(args.route_corner_tolerances) < 0:
+        raise UserError(f"--route-corner-tolerances must be one or more distances of 0 m or more, "
+                        f"got {args.route_corner_tolerances}")
     if args.route_preview and not args.route_goals:
         raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:
@@ -232,7 +239,7 @@ def main() -> None:
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
-                          preview=args.route_preview)
+                          preview=args.route_preview, corner_tolerances=args.route_corner_tolerances)
     frames = tuple(frame_names(args.frames))
     if frames != (IDENTITY,):
         envs = FramedVectorEnv(envs, frames)

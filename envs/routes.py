@@ -124,11 +124,13 @@ class RouteGoals:
     route's point after the goal relative to the torso (`preview_points`); an episode's last
     observation, whose route has already been replaced, shows its goal there (a route's end).
     The reward config's `route_progress` adds that many times the speed along the route (m/s, from
-    `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`.
+    `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`. Each route is
+    followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`).
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = LOOKAHEAD, pass_radius: float = 0.5,
-                 hold_steps: int = 0, seed: int = 0, preview: bool = False):
+                 hold_steps: int = 0, seed: int = 0, preview: bool = False,
+                 corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)):
         if vec.sims.resample_goal_on_success:
             raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
         self.vec, self.sims = vec, vec.sims
@@ -142,6 +144,8 @@ class RouteGoals:
             self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
         self.hold_steps = int(hold_steps)
+        self.corner_tolerances = tuple(float(t) for t in corner_tolerances)
+        self.tolerance = np.full(self.num_envs, self.corner_tolerances[0])   # each env's route's own
         self.centers, self.edges = cell_graph(vec.layout)
         self.cells = [u for u, vs in self.edges.items() if vs]          # free cells with a way out
         if not self.cells:
@@ -183,10 +187,13 @@ class RouteGoals:
             w = self.route_from(p)
             self.wps[e, :len(w)], self.wps[e, len(w):] = w, w[-1]
             self.last[e], self.wp_i[e], self.hold_left[e] = len(w) - 1, 0, -1
+            if len(self.corner_tolerances) > 1:       # one tolerance draws nothing: its routes stay as they were
+                self.tolerance[e] = self.corner_tolerances[self.rng.integers(len(self.corner_tolerances))]
 
     def _hand_on_goals(self) -> None:
         envs, xy = np.arange(self.num_envs), self.sims.xy()
-        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, xy, self.pass_radius, self.lookahead)
+        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, xy, self.pass_radius, self.lookahead,
+                                         self.tolerance)
         self.sims.set_goal(self.wps[envs, goal_i], envs)
         if self.preview:
             self.preview_xy = preview_points(self.wps, goal_i, self.last)

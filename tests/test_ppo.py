@@ -531,6 +531,24 @@ def _maze_vec(num: int, **kw):
     return AntGoalVectorEnv(num, layout_from_dict(generate_layout(0, 2, 2, 4.0)), nthread=1, **kw)
 
 
+def test_each_training_route_draws_its_corner_tolerance_and_one_tolerance_draws_nothing():
+    from envs.routes import RouteGoals
+    one = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0)
+    same = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0, corner_tolerances=(0.25,))
+    two = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0, corner_tolerances=(0.25, 0.4))
+    for r in (one, same, two):
+        r.reset(seed=3)
+    np.testing.assert_array_equal(one.wps, same.wps)            # the route stream is the same as before
+    assert set(one.tolerance) == {0.25} and set(two.tolerance) == {0.25, 0.4}
+    # the look-ahead of a route at 0.4 m skips a waypoint 0.3 m off its line; at 0.25 m it stops there
+    xy = two.sims.xy()[:2]
+    legs = np.array([[0.0, 0.0], [1.0, 0.3]] + [[1.8, 0.0]] * (two.wps.shape[1] - 2))
+    two.wps[:2] = xy[:, None, :] + legs
+    two.last[:2], two.wp_i[:2], two.tolerance[:2] = 2, 0, [0.25, 0.4]
+    two._hand_on_goals()
+    np.testing.assert_allclose(two.sims.goals[:2], xy + [[1.0, 0.3], [1.8, 0.0]])
+
+
 def test_route_goals_follow_walkable_paths_and_chain_routes():
     from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
     from envs.routes import RouteGoals
