@@ -182,11 +182,12 @@ def parse_args() -> Args:
     policy_path = Path(args.runs_dir) / (args.run_name or "") / "policy.safetensors"
     if not (args.resume and args.run_name and policy_path.exists()):
         return args
-    stored = {k: v for k, v in read_policy_meta(policy_path).get("args", {}).items() if k in Args.__dataclass_fields__}
+    defaults = Args()
+    stored = {k: tuple(v) if isinstance(getattr(defaults, k), tuple) else v    # JSON stored the tuples as lists
+              for k, v in read_policy_meta(policy_path).get("args", {}).items() if k in Args.__dataclass_fields__}
     stored.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir,
-                  reward=RewardConfig(**stored.get("reward", {})), hidden=tuple(stored.get("hidden", args.hidden)),
-                  frames=tuple(stored.get("frames", args.frames)))    # JSON stored the tuples as lists
-    return tyro.cli(Args, default=replace(Args(), **stored))
+                  reward=RewardConfig(**stored.get("reward", {})))
+    return tyro.cli(Args, default=replace(defaults, **stored))
 
 
 def main() -> None:
