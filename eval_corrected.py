@@ -217,13 +217,9 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
     U, N, T = len(targets), num_evals, layout.episode_length
     episodes = [(u, k) for u in range(U) for k in range(N)]
-    objective = np.zeros((U, N))
-    final_xy = np.zeros((U, N, 2))
-    fell = np.zeros((U, N), dtype=bool)
-    arrival = np.full((U, N), -1)
-    flipped = np.zeros((U, N), dtype=bool)
-    flip_step = np.full((U, N), -1)
-    final_z = np.zeros((U, N))
+    results = {"objective": np.zeros((U, N)), "final_xy": np.zeros((U, N, 2)), "fell": np.zeros((U, N), dtype=bool),
+               "arrival": np.full((U, N), -1), "flipped": np.zeros((U, N), dtype=bool),
+               "flip_step": np.full((U, N), -1), "final_z": np.zeros((U, N))}
     env_steps = 0
     sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
                        max_episode_steps=T, nthread=nthread)
@@ -235,8 +231,6 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
                dynamic_ncols=True)
     replayed = 0
-    results = {"objective": objective, "final_xy": final_xy, "fell": fell, "arrival": arrival, "flipped": flipped,
-               "flip_step": flip_step, "final_z": final_z}
     try:
         for lo in range(0, len(episodes), sims.num):
             chunk = episodes[lo:lo + sims.num]
@@ -274,14 +268,13 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 upturned[down[upturned[down] < 0]] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
             qpos = sims.qpos(idx)
-            up = torso_up(qpos[:, 3:7])
-            for e, (u, k) in enumerate(chunk):
-                objective[u, k], final_xy[u, k], fell[u, k], arrival[u, k] = ret[e], xy[e], not alive[e], arrived[e]
-                flipped[u, k] = alive[e] and up[e] < 0.0
-                flip_step[u, k], final_z[u, k] = upturned[e], qpos[e, 2]
+            batch_results = {"objective": ret, "final_xy": xy, "fell": ~alive, "arrival": arrived,
+                             "flipped": alive & (torso_up(qpos[:, 3:7]) < 0.0), "flip_step": upturned,
+                             "final_z": qpos[:, 2]}
+            for name, values in batch_results.items():
+                results[name][units, evals] = values
             if log is not None:
-                log.record(lo, {**{name: values[units, evals] for name, values in results.items()},
-                                "env_steps": env_steps - steps_before})
+                log.record(lo, {**batch_results, "env_steps": env_steps - steps_before})
             bar.update(len(chunk))
     finally:
         bar.close()
@@ -302,6 +295,13 @@ def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, 
     return evaluate_units(controller, layout, targets, num_evals,
                           success_radius=success_radius, seed=seed, shared_noise=shared_noise, batch=batch,
                           nthread=nthread, progress=progress, journal=journal, resume=resume)
+
+
+def subset_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict, keep: np.ndarray,
+                   aggregate: str = "mean") -> dict:
+    """`corrected_metrics` of the units where `keep` (U,) is True: their cells and episodes alone."""
+    sub = {k: v[keep] for k, v in res.items() if isinstance(v, np.ndarray)}
+    return corrected_metrics(layout, [c for c, k in zip(cells, keep) if k], sub, aggregate)[0]
 
 
 def filled_cells(layout: Layout, archive) -> np.ndarray:
@@ -574,9 +574,7 @@ def main() -> None:
     if method == METHOD:
         table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
     if walked is not None:
-        sub = {k: v[walked] for k, v in res.items() if isinstance(v, np.ndarray)}
-        walked_metrics, _, _ = corrected_metrics(layout, [c for c, w in zip(cells, walked) if w], sub, args.aggregate)
-        table[layout.name][WALKED_METHOD] = {**walked_metrics, **common}
+        table[layout.name][WALKED_METHOD] = {**subset_metrics(layout, cells, res, walked, args.aggregate), **common}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
     figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)

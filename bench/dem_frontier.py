@@ -20,6 +20,7 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -29,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import UserError, run_cli  # noqa: E402
-from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan, routes_from_plan  # noqa: E402
+from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,  # noqa: E402
+                            routes_from_plan, subset_metrics, walked_routes)
 from policy import atomic_write  # noqa: E402
 
 
@@ -44,7 +46,7 @@ class Args:
     """keep the cells whose planner walks ended inside them in at least this share of the walks"""
     arrival_steps: tuple[int, ...] = (200, 150, 100)
     """keep the cells whose planner walks arrived within this many steps on average"""
-    aggregate: str = "mean"
+    aggregate: Literal["mean", "median"] = "mean"
     """per cell, over its episodes: "mean" (the table's) or "median" (QDax's), as `eval_corrected.py --aggregate`"""
     journal: str | None = None
     """default runs/dem_frontier_<env>.journal.jsonl"""
@@ -54,12 +56,16 @@ class Args:
     """default: --out with .png"""
 
 
-def subsets(walks: list[dict], inside_shares, arrival_steps) -> dict[str, np.ndarray]:
+ROW_KEYS = ("coverage", "dem", "filled_cells", "evaluated_cells", "arrived_cells", "dem_arrived_cells", "qd_score")
+
+
+def subsets(plan: dict, inside_shares, arrival_steps) -> dict[str, np.ndarray]:
     """{label: bool mask over the plan's reached cells} from each cell's planner walks (`route_trials`)."""
+    walks = [c["route_trials"] for c in plan["cells"] if c["reached"]]
     share = np.array([w["in_cell"] / w["walks"] for w in walks])
     arrival = np.array([w["arrival"] for w in walks])
     out = {"every mapped cell (the table's row)": np.ones(len(walks), dtype=bool),
-           "walks ended inside at least once (walked cells)": share > 0}
+           "walks ended inside at least once (walked cells)": walked_routes(plan)}
     for q in inside_shares:
         out[f"walks ended inside >= {q:.0%}"] = share >= q - 1e-9
     for a in arrival_steps:
@@ -68,17 +74,14 @@ def subsets(walks: list[dict], inside_shares, arrival_steps) -> dict[str, np.nda
 
 
 def without_upsets(layout, cells: list, res: dict, aggregate: str) -> dict:
-    """The what-if row: every cell scored on its episodes that neither fell nor ended on the ant's back
-    (given to `corrected_metrics` as NaN; a cell with no other episode is left out)."""
+    """The what-if metrics: every cell scored on its episodes that neither fell nor ended on the ant's
+    back (given to `corrected_metrics` as NaN; a cell with no other episode is left out)."""
     upset = res["fell"] | res["flipped"]
     units = np.flatnonzero(~upset.all(axis=1))
     sub = {k: v[units] for k, v in res.items() if isinstance(v, np.ndarray)}
     sub["objective"] = np.where(upset[units], np.nan, sub["objective"])
     sub["final_xy"] = np.where(upset[units][..., None], np.nan, sub["final_xy"])
-    m, _, _ = corrected_metrics(layout, [cells[u] for u in units], sub, aggregate)
-    return {"subset": "what-if: episodes that fell or turned over left out", **{
-        k: m[k] for k in ("coverage", "dem", "filled_cells", "evaluated_cells", "arrived_cells", "dem_arrived_cells",
-                          "qd_score")}}
+    return corrected_metrics(layout, [cells[u] for u in units], sub, aggregate)[0]
 
 
 def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
@@ -104,27 +107,20 @@ def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
-    if args.aggregate not in ("mean", "median"):
-        raise UserError(f"--aggregate must be mean or median, got '{args.aggregate}'")
     p = open_plan(args.plan, args.ckpt)
-    reached = [c for c in p.plan["cells"] if c["reached"]]
-    if not reached or not all("route_trials" in c for c in reached):
+    if walked_routes(p.plan) is None:
         raise UserError(f"'{args.plan}' has no planner walks: make it with dijkstra_planner.py --route-trials")
     routes = routes_from_plan(p.plan)
     journal = Path(args.journal or f"runs/dem_frontier_{p.layout.name}.journal.jsonl")
     res = evaluate_routes(p.agent, p.layout, routes, args.num_evals, success_radius=p.success_radius,
                           seed=args.seed, journal=journal, resume=args.resume)
     cells = [r.cell for r in routes]
-    rows = []
-    for label, keep in subsets([c["route_trials"] for c in reached], args.inside_shares, args.arrival_steps).items():
-        sub = {k: v[keep] for k, v in res.items() if isinstance(v, np.ndarray)}
-        m, _, _ = corrected_metrics(p.layout, [c for c, k in zip(cells, keep) if k], sub, args.aggregate)
-        rows.append({"subset": label, **{k: m[k] for k in ("coverage", "dem", "filled_cells", "evaluated_cells",
-                                                          "arrived_cells", "dem_arrived_cells", "qd_score")}})
-        print(f"{label:50s} {m['evaluated_cells']:5d} cells  coverage {m['coverage']:.2%}  DEM {m['dem']:.2f}")
-    rows.append(without_upsets(p.layout, cells, res, args.aggregate))
-    print(f"{rows[-1]['subset']:50s} {rows[-1]['evaluated_cells']:5d} cells  coverage {rows[-1]['coverage']:.2%}  "
-          f"DEM {rows[-1]['dem']:.2f}")
+    scored = {label: subset_metrics(p.layout, cells, res, keep, args.aggregate)
+              for label, keep in subsets(p.plan, args.inside_shares, args.arrival_steps).items()}
+    scored["what-if: episodes that fell or turned over left out"] = without_upsets(p.layout, cells, res, args.aggregate)
+    rows = [{"subset": label, **{k: m[k] for k in ROW_KEYS}} for label, m in scored.items()]
+    for r in rows:
+        print(f"{r['subset']:50s} {r['evaluated_cells']:5d} cells  coverage {r['coverage']:.2%}  DEM {r['dem']:.2f}")
     paper = PAPER_TABLE.get(p.layout.name, {}).get(METHOD)
     out = Path(args.out)
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(
