@@ -159,11 +159,17 @@ class RouteController:
         obs = sims.observe(a)
         if self.agent.preview:
             obs = np.concatenate([obs, preview_points(self.wps[a], goal_i, self.last[a]) - xy], axis=1)
-        noise = None
-        if self.route_actions == "sample":
-            noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
-            noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
-        return act_in_frames(self.agent, obs, self.frame[a], noise)
+        return act_in_frames(self.agent, obs, self.frame[a], self.action_noise(sims, a, obs, goal_i))
+
+    def action_noise(self, sims: AntGoalSims, a: np.ndarray, obs: np.ndarray, goal_i: np.ndarray) -> np.ndarray | None:
+        """Standard-normal noise (n, 8) for the actions of envs `a` (a zero row: the mean action), or
+        None for the mean action throughout; `obs` (n, d) are their observations, `goal_i` (n,) the
+        waypoints they are handed."""
+        if self.route_actions == "mean":
+            return None
+        noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
+        noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
+        return noise
 
     def goal_points(self, a: np.ndarray, xy: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
         """The goals (n, 2), m, handed to envs `a` at torsos `xy`: their routes' waypoints `goal_i`."""
@@ -257,14 +263,14 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
                 a = np.flatnonzero(alive)
                 if not len(a):
                     break
-                _, _, term, _, info = sims.step(controller.act(sims, a), a)
+                obs, _, term, _, info = sims.step(controller.act(sims, a), a)
                 env_steps += len(a)
                 ret[a] += info["task_reward"]
                 alive[a[term]] = False
                 near = np.linalg.norm(info["xy"] - targets[units[a]], axis=1) < success_radius
                 first = a[near & (arrived[a] < 0)]
                 arrived[first] = t
-                down = a[torso_up(sims.qpos(a)[:, 3:7]) < 0.0]
+                down = a[torso_up(obs[:, 3:7]) < 0.0]     # obs: goal offset (2), then qpos[2:]: z, quaternion
                 upturned[down[upturned[down] < 0]] = t
             xy = layout.clip_to_bounds(sims.xy(idx))
             qpos = sims.qpos(idx)

@@ -37,7 +37,7 @@ from envs import ACT_DIM, run_cli  # noqa: E402
 from envs.ground_truth import reachable_cells  # noqa: E402
 from envs.reward import torso_up  # noqa: E402
 from envs.symmetry import FRAMES  # noqa: E402
-from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, act_in_frames, evaluate_units, open_plan,  # noqa: E402
+from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, evaluate_units, open_plan,  # noqa: E402
                             route_legs, routes_from_plan)
 from policy import atomic_write  # noqa: E402
 
@@ -89,14 +89,17 @@ class StallController(RouteController):
         if self.on_stall == "next-frame":
             for e in stalled:
                 self.frame[e] = FRAME_NAMES[(FRAME_NAMES.index(self.frame[e]) + 1) % len(FRAME_NAMES)]
-            return super().act(sims, a)
-        actions = super().act(sims, a)              # hands on the goals; the mean action
+        return super().act(sims, a)
+
+    def action_noise(self, sims, a, obs, goal_i):
+        noise = super().action_noise(sims, a, obs, goal_i)
         noisy = self.quiet[a] > 0
-        if noisy.any():
-            rows = a[noisy]
-            noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in rows.tolist()])
-            actions[noisy] = act_in_frames(self.agent, sims.observe(rows), self.frame[rows], noise)
-        return actions
+        if self.on_stall != "noise" or not noisy.any():
+            return noise
+        if noise is None:
+            noise = np.zeros((len(a), ACT_DIM))
+        noise[noisy] = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a[noisy].tolist()])
+        return noise
 
 
 def inside_target(final_xy: np.ndarray, keep: np.ndarray, cells: np.ndarray, layout) -> np.ndarray:
