@@ -31,7 +31,7 @@ from envs import AntGoalSims, load_layout  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
-def incoming_probes(journal: Path, layout, margin: int) -> tuple[np.ndarray, np.ndarray]:
+def incoming_probes(journal: Path, layout) -> tuple[np.ndarray, np.ndarray]:
     """Probes (nx, ny) that came into each archive cell, and those of them that succeeded."""
     nx, ny = layout.resolution
     tried, passed = np.zeros((nx, ny), dtype=int), np.zeros((nx, ny), dtype=int)
@@ -70,7 +70,7 @@ def main() -> None:
                           contact_cost=cfg.contact_cost, step_dt=runner.sims.dt, journal_path=journal, label=f" {mode}")
             runner.close()
             dist[mode] = dp.archive_view(res, layout)[0]
-            tried[mode], passed[mode] = incoming_probes(journal, layout, cfg.margin)
+            tried[mode], passed[mode] = incoming_probes(journal, layout)
     both = np.logical_and.reduce([np.isfinite(d) for d in dist.values()])
     both[tuple(layout.cell_of(layout.start))] = False          # distance 0 in every mode
     ref = dist["exact"][both]

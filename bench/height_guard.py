@@ -22,6 +22,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.trap_failures import inside_target  # noqa: E402
 from eval_corrected import LOOKAHEAD, PASS_RADIUS, RouteController, evaluate_units, open_plan, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -61,7 +62,7 @@ def main() -> None:
     out = {"plan": a.plan, "routes": len(routes), "every": a.every, "evals": a.evals, "controllers": {}}
     for name, ctl in controllers.items():
         r = evaluate_units(ctl, p.layout, targets, a.evals, success_radius=p.success_radius)
-        inside = int((p.layout.cell_of(r["final_xy"].mean(axis=1)) == cells).all(axis=1).sum())
+        inside = int(inside_target(r["final_xy"], np.ones(r["fell"].shape, dtype=bool), cells, p.layout).sum())
         row = out["controllers"][name] = {"arrived": float((r["arrival"] >= 0).mean()), "fell": float(r["fell"].mean()),
                                           "flipped": float(r["flipped"].mean()), "mean_end_in_cell": inside}
         print(f"{name}: arrived {row['arrived']:.3f}, fell {row['fell']:.4f}, flipped {row['flipped']:.4f}, "
