@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 import ppo_goal  # noqa: E402
 from envs import UserError  # noqa: E402
 from mcap_log import McapLogger, read_messages  # noqa: E402
-from policy import Agent, CheckpointError, load_policy, save_policy, widen  # noqa: E402
+from policy import Agent, CheckpointError, average, load_policy, save_policy, widen  # noqa: E402
 
 # 8 envs x 16 steps per update; evaluation only on the first and the last iteration, 2 goals per distance.
 TINY = ["--num-envs", "8", "--num-steps", "16", "--eval-every", str(10**9), "--eval-goals", "2",
@@ -420,6 +420,39 @@ def test_widen_keeps_the_function_and_trains_the_new_units(smoke_run, tmp_path, 
     with pytest.raises(UserError, match="--init-from .*: cannot widen .*pass --hidden 64 64 to keep"):
         train(monkeypatch, tmp_path, "--run-name", "narrow", "--hidden", "32", "32",
               "--init-from", str(smoke_run / "policy.safetensors"))
+
+
+def test_a_soup_averages_the_weights_and_refuses_other_architectures(smoke_run, tmp_path):
+    source, meta = load_policy(smoke_run / "policy.safetensors")
+    other = Agent(source.obs_dim, source.act_dim, source.hidden)      # another init: every tensor differs
+    other.load_state_dict({k: v * 3 + 1 for k, v in source.state_dict().items()})
+    save_policy(tmp_path / "other.safetensors", other, {"global_step": 7})
+    soup = average([source, other], [3, 1])
+    for name, tensor in soup.state_dict().items():
+        torch.testing.assert_close(tensor, (0.75 * source.state_dict()[name].double()
+                                            + 0.25 * other.state_dict()[name].double()).to(tensor.dtype))
+    # a soup of one policy with itself computes its actions
+    obs = torch.randn(16, source.obs_dim).numpy() * 3
+    np.testing.assert_allclose(average([source, source]).act(obs), source.act(obs), atol=1e-6)
+    with pytest.raises(UserError, match="policy 1 has 29 inputs and hidden sizes \\[32, 32\\]"):
+        average([source, Agent(hidden=(32, 32))])
+    with pytest.raises(UserError, match="needs as many weights"):
+        average([source, other], [1])
+    # the CLI writes a checkpoint that loads and says what it is made of
+    out = tmp_path / "soup.safetensors"
+    proc = subprocess.run([sys.executable, "policy_soup.py", "--ckpts", str(smoke_run / "policy.safetensors"),
+                           str(tmp_path / "other.safetensors"), "--weights", "3", "1", "--out", str(out)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    loaded, soup_meta = load_policy(out)
+    np.testing.assert_allclose(loaded.act(obs), soup.act(obs), atol=1e-6)
+    assert [i["weight"] for i in soup_meta["soup_of"]] == [0.75, 0.25]
+    assert soup_meta["soup_of"][1]["global_step"] == 7 and soup_meta["env"] == meta["env"]
+    proc = subprocess.run([sys.executable, "policy_soup.py", "--ckpts", str(smoke_run / "policy.safetensors"),
+                           "--out", str(tmp_path / "one.safetensors")], cwd=ROOT, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip() == "error: averaging needs two or more policies"
+    assert not (tmp_path / "one.safetensors").exists()
 
 
 def test_the_route_preview_starts_as_the_source_and_a_single_goal_is_a_routes_end(smoke_run):

@@ -1,0 +1,48 @@
+"""Average the weights of several fine-tunes of one policy into one policy ("model soup").
+
+`results/study_soup7.safetensors` is such an average: the shipped policy `ft_speedx_wide` and the six
+fine-tunes of it trained among walls in sessions 12-22, each of which alone lost the trap
+(BENCHMARKS.md, "A soup of the fine-tunes"):
+
+    python policy_soup.py --out results/study_soup7.safetensors --ckpts results/policy.safetensors \\
+        results/study_ft_speedx_wide2.safetensors results/study_ft_speedy.safetensors \\
+        results/study_ft_speedz.safetensors results/study_ft_free.safetensors \\
+        results/study_ft_height.safetensors results/study_ft_ct.safetensors
+
+The result is an ordinary checkpoint (`policy.load_policy`): one network, one policy. Its metadata is
+the first checkpoint's, with `soup_of` listing the ingredients and their weights.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import tyro
+
+from envs.errors import run_cli
+from policy import average, load_policy, read_policy_meta, save_policy
+
+
+@dataclass
+class Args:
+    ckpts: list[str] = field(default_factory=list)
+    """two or more policy checkpoints of one architecture; the first one's metadata is kept"""
+    weights: list[float] | None = None
+    """one weight per checkpoint, normalised to sum 1 (default: equal)"""
+    out: str = "runs/soup/policy.safetensors"
+    """where the averaged checkpoint is written (atomically)"""
+
+
+def main(args: Args) -> None:
+    agents = [load_policy(c)[0] for c in args.ckpts]
+    soup = average(agents, args.weights)
+    weights = args.weights or [1.0] * len(args.ckpts)
+    meta = {k: v for k, v in read_policy_meta(args.ckpts[0]).items()
+            if k not in ("format", "obs_dim", "act_dim", "hidden")} if args.ckpts else {}
+    meta["soup_of"] = [{"ckpt": c, "weight": w / sum(weights), "global_step": read_policy_meta(c).get("global_step")}
+                       for c, w in zip(args.ckpts, weights)]
+    save_policy(args.out, soup, meta)
+    print(f"wrote {args.out}: the average of {len(args.ckpts)} policies")
+
+
+if __name__ == "__main__":
+    run_cli(lambda: main(tyro.cli(Args)))
