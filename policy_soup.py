@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import tyro
 
 from envs.errors import run_cli
-from policy import average, load_policy, read_policy_meta, save_policy
+from policy import average, load_policy, save_policy
 
 
 @dataclass
@@ -33,13 +33,12 @@ class Args:
 
 
 def main(args: Args) -> None:
-    agents = [load_policy(c)[0] for c in args.ckpts]
-    soup = average(agents, args.weights)
+    loaded = [load_policy(c) for c in args.ckpts]
+    soup = average([agent for agent, _ in loaded], args.weights)
     weights = args.weights or [1.0] * len(args.ckpts)
-    meta = {k: v for k, v in read_policy_meta(args.ckpts[0]).items()
-            if k not in ("format", "obs_dim", "act_dim", "hidden")} if args.ckpts else {}
-    meta["soup_of"] = [{"ckpt": c, "weight": w / sum(weights), "global_step": read_policy_meta(c).get("global_step")}
-                       for c, w in zip(args.ckpts, weights)]
+    meta = {k: v for k, v in loaded[0][1].items() if k not in ("format", "obs_dim", "act_dim", "hidden")}
+    meta["soup_of"] = [{"ckpt": c, "weight": w / sum(weights), "global_step": m.get("global_step")}
+                       for c, w, (_, m) in zip(args.ckpts, weights, loaded)]
     save_policy(args.out, soup, meta)
     print(f"wrote {args.out}: the average of {len(args.ckpts)} policies")
 
