@@ -159,27 +159,32 @@ def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0, preview: bool |
     return wide
 
 
+def soup_weights(count: int, weights: list[float] | None = None) -> list[float]:
+    """The weights of a soup of `count` policies, normalised to sum 1 (default: equal); refuses bad ones."""
+    weights = [1.0] * count if weights is None else [float(w) for w in weights]
+    if count < 2:
+        raise UserError("averaging needs two or more policies")
+    if len(weights) != count or min(weights) < 0 or sum(weights) <= 0:
+        raise UserError(f"averaging {count} policies needs as many weights >= 0 with a positive sum, "
+                        f"got {weights}")
+    return [w / sum(weights) for w in weights]
+
+
 def average(agents: list[Agent], weights: list[float] | None = None) -> Agent:
     """The weighted average of the agents' tensors ("model soup", Wortsman et al. 2022), as a new Agent.
 
     Meant for fine-tunes of one policy: started from the same weights they tend to stay in one basin
     of the loss, where the average of their weights is a policy too. Every tensor is averaged, the
     observation normaliser's running mean, variance and count included. `weights` (default equal)
-    are normalised to sum 1."""
-    weights = [1.0] * len(agents) if weights is None else [float(w) for w in weights]
-    if len(agents) < 2:
-        raise UserError("averaging needs two or more policies")
-    if len(weights) != len(agents) or min(weights) < 0 or sum(weights) <= 0:
-        raise UserError(f"averaging {len(agents)} policies needs as many weights >= 0 with a positive sum, "
-                        f"got {weights}")
+    are normalised to sum 1 (`soup_weights`)."""
+    weights = soup_weights(len(agents), weights)
     first = agents[0]
     for i, agent in enumerate(agents[1:], 1):
         if (agent.obs_dim, agent.act_dim, tuple(agent.hidden)) != (first.obs_dim, first.act_dim, tuple(first.hidden)):
             raise UserError(f"policy {i} has {agent.obs_dim} inputs and hidden sizes {list(agent.hidden)}, policy 0 "
                             f"{first.obs_dim} and {list(first.hidden)}: only policies of one architecture average")
     states = [a.state_dict() for a in agents]
-    total = sum(weights)
-    mixed = {k: sum(w / total * s[k].double() for w, s in zip(weights, states)).to(states[0][k].dtype)
+    mixed = {k: sum(w * s[k].double() for w, s in zip(weights, states)).to(states[0][k].dtype)
              for k in states[0]}
     soup = Agent(first.obs_dim, first.act_dim, tuple(first.hidden))
     soup.load_state_dict(mixed)

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import tyro
 
 from envs.errors import run_cli
-from policy import average, load_policy, save_policy
+from policy import average, load_policy, save_policy, soup_weights
 
 
 @dataclass
@@ -35,9 +35,9 @@ class Args:
 def main(args: Args) -> None:
     loaded = [load_policy(c) for c in args.ckpts]
     soup = average([agent for agent, _ in loaded], args.weights)
-    weights = args.weights or [1.0] * len(args.ckpts)
+    weights = soup_weights(len(args.ckpts), args.weights)
     meta = {k: v for k, v in loaded[0][1].items() if k not in ("format", "obs_dim", "act_dim", "hidden")}
-    meta["soup_of"] = [{"ckpt": c, "weight": w / sum(weights), "global_step": m.get("global_step")}
+    meta["soup_of"] = [{"ckpt": c, "weight": w, "global_step": m.get("global_step")}
                        for c, w, (_, m) in zip(args.ckpts, weights, loaded)]
     save_policy(args.out, soup, meta)
     print(f"wrote {args.out}: the average of {len(args.ckpts)} policies")
