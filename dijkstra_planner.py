@@ -138,6 +138,13 @@ class Args:
     per cell and two walks each, the one that looks best is often a lucky one. 0: off"""
     runoff_trials: int = 6
     """walks per route in the runoff (--runoff-routes)"""
+    route_score: Literal["walks", "pooled-upsets"] = "walks"
+    """with --route-trials, what ranks a cell's routes (`route_scores`): "walks", the share of the
+    route's own walks that ended inside the cell; "pooled-upsets", the share of its upright walks that
+    did, times the chance of staying upright estimated from all the walks of the route's plan. The
+    routes of one plan share its tree's trunk, where most upsets happen (on AntTrap, where the routes
+    leave the U: bench/trap_failures.py), so a plan's thousands of walks measure that risk where a
+    route's two cannot"""
     corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
     waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
@@ -560,32 +567,56 @@ def pool_walks(a: dict[str, dict], b: dict[str, dict]) -> dict[str, dict]:
     return out
 
 
-def _walk_key(plans, walks, f, i):
-    """Order of a plan's route to cell i: the larger share of walks ended inside, then the sooner mean
+def plan_upset_rates(walks: dict[str, dict]) -> dict[str, float]:
+    """Per plan, the share of all its routes' walks that fell or ended on the ant's back."""
+    return {f: float(np.nansum(w["upset"]) / max(np.nansum(w["walks"]), 1)) for f, w in walks.items()}
+
+
+def route_scores(walks: dict[str, dict], score: str = "walks") -> dict[str, np.ndarray]:
+    """Per plan, each route's estimated chance (n_cells,) that a walk ends inside its cell (NaN where
+    not walked), by --route-score: "walks", in_cell / walks; "pooled-upsets", (1 - the plan's
+    `plan_upset_rates`) * in_cell / the route's upright walks (0 where every walk upset)."""
+    if score == "walks":
+        return {f: w["in_cell"] / w["walks"] for f, w in walks.items()}
+    rates = plan_upset_rates(walks)
+    out = {}
+    for f, w in walks.items():
+        upright = w["walks"] - w["upset"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            inside = np.where(upright > 0, np.minimum(w["in_cell"] / upright, 1.0), 0.0)
+        out[f] = np.where(np.isnan(w["walks"]), np.nan, (1.0 - rates[f]) * inside)
+    return out
+
+
+def _walk_key(plans, walks, scores, f, i):
+    """Order of a plan's route to cell i: the higher `route_scores` score, then the sooner mean
     arrival, then the smaller mean final distance, then the cheaper route."""
     w = walks[f]
-    return (-w["in_cell"][i] / w["walks"][i], w["arrival"][i], w["error"][i], plans[f][i]["dist"])
+    return (-scores[f][i], w["arrival"][i], w["error"][i], plans[f][i]["dist"])
 
 
-def runoff_routes(plans: dict[str, list[dict]], walks: dict[str, dict], n: int) -> dict[str, list[int]]:
+def runoff_routes(plans: dict[str, list[dict]], walks: dict[str, dict], n: int,
+                  score: str = "walks") -> dict[str, list[int]]:
     """Per cell, the best `n` plans' routes by `_walk_key` among those whose walks ended inside the
     cell at least once, where there are two such or more: {label: [cell index]}, the routes that more
     walks should choose between. The best of many routes on two walks each is often a lucky one."""
+    scores = route_scores(walks, score)
     out = {f: [] for f in plans}
     for i in range(len(next(iter(plans.values())))):
         options = [f for f in plans if plans[f][i]["reached"] and walks[f]["in_cell"][i] > 0]
         if len(options) >= 2:
-            for f in sorted(options, key=lambda f: _walk_key(plans, walks, f, i))[:n]:
+            for f in sorted(options, key=lambda f: _walk_key(plans, walks, scores, f, i))[:n]:
                 out[f].append(i)
     return out
 
 
 def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
-                           merged: list[dict]) -> tuple[list[dict], dict]:
+                           merged: list[dict], score: str = "walks") -> tuple[list[dict], dict]:
     """Per cell, the route of the plan whose walks (`walk_frame_routes`, maybe pooled with a runoff's)
-    rank first by `_walk_key`, among the routes walked most often for that cell (after a runoff,
-    its finalists). The cell record (with its plan's `frame`) gets `route_trials` (that plan's
-    `WALK_STATS`); cells no plan reached keep their record in `merged` (`merge_frame_plans`)."""
+    rank first by `_walk_key` (`route_scores` by `score`), among the routes walked most often for that
+    cell (after a runoff, its finalists). The cell record (with its plan's `frame`) gets `route_trials`
+    (that plan's `WALK_STATS`); cells no plan reached keep their record in `merged` (`merge_frame_plans`)."""
+    scores = route_scores(walks, score)
     merged = list(merged)
     chosen = dict.fromkeys(plans, 0)
     for i, cell in enumerate(merged):
@@ -593,7 +624,8 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
         if not options:
             continue
         most = max(walks[f]["walks"][i] for f in options)
-        best = min((f for f in options if walks[f]["walks"][i] == most), key=lambda f: _walk_key(plans, walks, f, i))
+        best = min((f for f in options if walks[f]["walks"][i] == most),
+                   key=lambda f: _walk_key(plans, walks, scores, f, i))
         merged[i] = dict(plans[best][i], route_trials={k: float(walks[best][k][i]) for k in WALK_STATS})
         chosen[best] += 1
     return merged, chosen
@@ -751,7 +783,7 @@ def main() -> None:
         walk_time, runoff = time.time() - t1, None
         if args.runoff_routes:
             t2 = time.time()
-            finalists = runoff_routes(plans, walks, args.runoff_routes)
+            finalists = runoff_routes(plans, walks, args.runoff_routes, args.route_score)
             walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, args.runoff_trials, success_radius,
                                                         RUNOFF_SEED + args.seed, only=finalists,
                                                         journal=journal.with_name(f"{stem}.runoff.jsonl"),
@@ -759,10 +791,10 @@ def main() -> None:
             runoff = {"routes": args.runoff_routes, "trials": args.runoff_trials, "seed": RUNOFF_SEED + args.seed,
                       "cells": len(set().union(*finalists.values())),
                       "episodes": sum(map(len, finalists.values())) * args.runoff_trials, "wall_time_s": time.time() - t2}
-        cells, chosen = choose_by_route_trials(plans, walks, cells)
+        cells, chosen = choose_by_route_trials(plans, walks, cells, args.route_score)
+        upset_rates = plan_upset_rates(walks)
         for f, n in chosen.items():
-            frame_summary[f].update(chosen_cells=n, walks_upset=float(np.nansum(walks[f]["upset"]) / max(
-                np.nansum(walks[f]["walks"]), 1)))
+            frame_summary[f].update(chosen_cells=n, walks_upset=upset_rates[f])
         walked = [c["route_trials"] for c in cells if c.get("route_trials")]
         route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
                         "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,

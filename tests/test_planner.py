@@ -377,6 +377,26 @@ def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
     assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0, "walks": 2.0}
 
 
+def test_pooled_upsets_rank_routes_by_the_upsets_of_their_whole_plan():
+    # plan a arrives sooner at cell 0 on both its walks, but 4 of its 6 walks turned over elsewhere
+    plans = {"a": frame_cells([1.0, 1.0, 1.0], "r0"), "b": frame_cells([1.0, 1.0, 1.0], "r90")}
+
+    def walks(in_cell, arrival, upset):
+        return {"in_cell": np.array(in_cell, float), "arrival": np.array(arrival, float),
+                "error": np.zeros(3), "upset": np.array(upset, float), "walks": np.full(3, 2.0)}
+    w = {"a": walks([2, 0, 0], [80, 250, 250], [0, 2, 2]), "b": walks([2, 1, 1], [120, 100, 100], [0, 0, 1])}
+    assert dp.plan_upset_rates(w) == {"a": 4 / 6, "b": 1 / 6}
+    scores = dp.route_scores(w, "pooled-upsets")
+    # b's cell 2: its one upright walk ended inside, times the 5/6 of b's walks that stayed upright
+    assert np.allclose(scores["a"], [1 / 3, 0, 0]) and np.allclose(scores["b"], [5 / 6, 5 / 12, 5 / 6])
+    assert np.allclose(dp.route_scores(w)["b"], [1, 0.5, 0.5])
+    merged = {s: dp.choose_by_route_trials(plans, w, dp.merge_frame_plans(plans)[0], s)[0] for s in ("walks", "pooled-upsets")}
+    assert [c["frame"] for c in merged["walks"]] == ["r0", "r90", "r90"]
+    assert [c["frame"] for c in merged["pooled-upsets"]] == ["r90", "r90", "r90"]
+    assert dp.runoff_routes(plans, w, 1, "pooled-upsets") == {"a": [], "b": [0]}
+    assert dp.runoff_routes(plans, w, 1) == {"a": [0], "b": []}
+
+
 def test_runoff_walks_the_best_routes_again_and_chooses_by_all_walks():
     plans = {"a": frame_cells([1.0, 1.0, 1.0, 1.0], "r0"), "b": frame_cells([1.0, 1.0, None, 1.0], "r90"),
              "c": frame_cells([1.0, 1.0, 1.0, 1.0], "mr0")}
