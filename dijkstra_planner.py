@@ -65,7 +65,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.routes import CORNER_TOLERANCE
+from envs.routes import CORNER_TOLERANCE, corner_tolerances
 from envs.symmetry import frame_names, in_frame
 from policy import atomic_write, load_policy
 
@@ -722,9 +722,7 @@ def main() -> None:
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
     if args.runoff_routes and not args.route_trials:
         raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
-    tolerances = list(dict.fromkeys(float(t) for t in args.corner_tolerances))
-    if not tolerances or min(tolerances) < 0:
-        raise UserError(f"--corner-tolerances must be one or more distances of 0 m or more, got {args.corner_tolerances}")
+    tolerances = corner_tolerances(args.corner_tolerances, "--corner-tolerances")
     if len(tolerances) > 1 and not args.route_trials:
         raise UserError("several --corner-tolerances are chosen among by walking: give --route-trials too")
     frames = frame_names(args.frames)

@@ -25,7 +25,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
-from envs.routes import CORNER_TOLERANCE, RouteGoals
+from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
 from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
@@ -204,9 +204,7 @@ def main() -> None:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
     if args.reward.route_progress and not args.route_goals:
         raise UserError("--reward.route-progress needs --route-goals: it pays the speed along a route")
-    if not args.route_corner_tolerances or min(args.route_corner_tolerances) < 0:
-        raise UserError(f"--route-corner-tolerances must be one or more distances of 0 m or more, "
-                        f"got {args.route_corner_tolerances}")
+    corner_tolerances(args.route_corner_tolerances, "--route-corner-tolerances")
     if args.route_preview and not args.route_goals:
         raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:

@@ -32,6 +32,15 @@ CORNER_TOLERANCE = 0.25
 LOOKAHEAD = 2.0
 
 
+def corner_tolerances(values, flag: str) -> list[float]:
+    """The distinct corner tolerances (m) among `values`, in their order; a `UserError` naming the
+    command-line `flag` unless there are one or more, none below 0."""
+    tolerances = list(dict.fromkeys(float(t) for t in values))
+    if not tolerances or min(tolerances) < 0:
+        raise UserError(f"{flag} must be one or more distances of 0 m or more, got {list(values)}")
+    return tolerances
+
+
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
                  lookahead: float, corner_tolerance: float | np.ndarray = CORNER_TOLERANCE
                  ) -> tuple[np.ndarray, np.ndarray]:
