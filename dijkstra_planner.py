@@ -144,7 +144,8 @@ class Args:
     did, times the chance of staying upright estimated from all the walks of the route's plan. The
     routes of one plan share its tree's trunk, where most upsets happen (on AntTrap, where the routes
     leave the U: bench/trap_failures.py), so a plan's thousands of walks measure that risk where a
-    route's two cannot"""
+    route's two cannot. On the trap it cut the falls and not the lost cells (BENCHMARKS.md, "Why the
+    soup's own plan loses")"""
     corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
     waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
