@@ -41,6 +41,14 @@ out differently and give another tree of routes, and the walks choose among them
 routes per cell and few walks each, the best-looking route is often a lucky one: `--runoff-routes M`
 walks each cell's best M routes `--runoff-trials` times more and chooses among them by all their walks.
 
+Walks feed back into the probes' graph with `--hazard-rounds R`: every plan's routes are walked
+`--hazard-walks` times from the start, each walk that fell or turned over is put down to the edge of
+its route nearest to where it went down, and the plan is made again, each edge charged for its share
+of the walks that reached it and went down there (`tally_upsets`, `hazard_penalty`). A probe starts
+from a state saved at its cell's centre, a walk arrives at speed and cuts the corner: on AntTrap
+the probes round a wall's end tightly that walks hop onto (BENCHMARKS.md, "Walks that go down
+re-price the edges").
+
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
 ended ones free, so hundreds of probes run together; frontier mode pops every node within `band`
@@ -72,6 +80,7 @@ from policy import atomic_write, load_policy
 WALK_STATS = ("in_cell", "arrival", "error", "upset", "walks")     # what `walk_frame_routes` measures per route
 ROUTE_TRIAL_SEED = 1_000_003   # + the plan's seed: reset noise of the route trials (the evaluator's is its --seed, 0)
 RUNOFF_SEED = 2_000_003        # + the plan's seed: that of the runoff's walks
+HAZARD_SEED = 3_000_003        # + the plan's seed + the round: that of the walks of --hazard-rounds
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
 
 
@@ -146,6 +155,17 @@ class Args:
     leave the U: bench/trap_failures.py), so a plan's thousands of walks measure that risk where a
     route's two cannot. On the trap it cut the falls and not the lost cells (BENCHMARKS.md, "Why the
     soup's own plan loses")"""
+    hazard_rounds: int = 0
+    """make each plan (every frame and start) again this many times, its edges charged for the walks that
+    went down on them: after each round every route of the plan is walked --hazard-walks times (the
+    evaluator's rule, the first of --corner-tolerances), a walk that fell or turned over counts
+    against the edge of its route nearest to where it did, and an edge costs -hazard_cost * ln(1 - h)
+    metres more, h its upsets over the walks that reached it (+1), pooled over the rounds. 0: off"""
+    hazard_walks: int = 1
+    """walks per route and round (--hazard-rounds)"""
+    hazard_cost: float = 10.0
+    """m (--hazard-rounds): what going down on an edge costs; an edge with upsets in 5% of the walks
+    that reached it costs 0.5 m more"""
     corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
     waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
@@ -335,7 +355,8 @@ class ProbeRunner:
 def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: str = "async",
          band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, contact_cost: float = 0.0,
          step_dt: float = 0.05, neighbours: list[tuple[int, int]] = NEIGHBOURS,
-         journal_path: Path | None = None, resume: bool = False, progress: bool = True, label: str = "") -> dict:
+         journal_path: Path | None = None, resume: bool = False, progress: bool = True, label: str = "",
+         edge_penalty: dict | None = None) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side, each
     cell joined to the cells at the grid offsets `neighbours` (default the 8 neighbours).
 
@@ -349,7 +370,8 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
       this is exact Dijkstra, in parallel.
     `edge_speed` (m/s, 0: off) raises an edge's cost to edge_speed * its probe's time (steps of
     `step_dt` s) where that is more than its length; `contact_cost` (m, 0: off) adds that many metres
-    times the fraction of the probe's trials that touched a wall. Cells are archive indices (i, j); margin cells
+    times the fraction of the probe's trials that touched a wall; `edge_penalty` {(src, dst): m} adds its
+    metres to those edges (`hazard_penalty`). Cells are archive indices (i, j); margin cells
     have indices below 0 or from nx on. Returns `dist` (nx + 2m, ny + 2m; path cost in metres, the
     path's length where no edge was slow) and `parent` (nx + 2m, ny + 2m, 2) indexed by
     (i + m, j + m), the margin m, and probe counts.
@@ -377,12 +399,14 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         return float(np.linalg.norm(layout.cell_center(p.dst) - src))
 
     def cost(p: Probe) -> float:
-        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow or
-        touched a wall."""
+        """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow,
+        touched a wall, or went down on walks along it."""
         c = weight(p)
         if edge_speed > 0:
             t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
             c = max(c, edge_speed * float(t))
+        if edge_penalty:
+            c += edge_penalty.get((p.src, p.dst), 0.0)
         return c + contact_cost * float(np.mean(p.trial_contact)) if contact_cost > 0 else c
 
     states = {start: start_state}
@@ -482,6 +506,43 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             journal.close()
     return {"dist": dist, "parent": parent, "margin": m, "start": start, "probes": probes_run + probes_replayed,
             "probes_run": probes_run, "probes_replayed": probes_replayed}
+
+
+def grid_index(layout: Layout, xy) -> tuple[int, int]:
+    """The planning cell (i, j) of a point (2,) in metres, margin cells included (not clipped)."""
+    return tuple(int(v) for v in np.floor((np.asarray(xy, dtype=float) - np.asarray(layout.low)) / layout.cell_size))
+
+
+def nearest_segment(path: np.ndarray, xy: np.ndarray) -> int:
+    """Index of the segment (path[k], path[k + 1]) of a path (k + 2, 2) nearest to the point `xy` (2,)."""
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return int(np.argmin(np.linalg.norm(a + t[:, None] * ab - xy, axis=1)))
+
+
+def tally_upsets(layout: Layout, cells: list[dict], res: dict, tally: dict) -> None:
+    """Add walks to `tally` {(src, dst): [upsets, walks]}, keyed by the edges (cell indices) of a plan's
+    paths. `res` is `evaluate_routes` of the routes to the plan cell records `cells`, in order. A walk
+    counts on each edge of its path up to the one nearest to where it fell or turned over (its final
+    position), and as an upset there; a walk that stayed upright counts on every edge."""
+    for c, ends, upsets in zip(cells, res["final_xy"], res["fell"] | res["flipped"]):
+        path = np.asarray(c["path"], dtype=float).reshape(-1, 2)
+        edges = [(grid_index(layout, a), grid_index(layout, b)) for a, b in zip(path[:-1], path[1:])]
+        for xy, upset in zip(ends, upsets):
+            if not edges:
+                break
+            last = nearest_segment(path, xy) if upset else len(edges) - 1
+            for e in edges[:last + 1]:
+                tally.setdefault(e, [0, 0])[1] += 1
+            tally[edges[last]][0] += int(upset)
+
+
+def hazard_penalty(tally: dict, cost: float) -> dict:
+    """{edge: m} for `plan`'s `edge_penalty`: -cost * ln(1 - h), h = upsets / (walks + 1) capped at 0.9,
+    for the edges of a `tally_upsets` tally with upsets. Summed along a path it is cost times minus the
+    log of the chance to stay upright to its end."""
+    return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in tally.items() if u}
 
 
 def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
@@ -721,6 +782,9 @@ def main() -> None:
     if args.route_trials < 0 or args.runoff_routes < 0 or args.runoff_trials < 1:
         raise UserError(f"--route-trials and --runoff-routes must be 0 or more and --runoff-trials at least 1, got "
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
+    if args.hazard_rounds < 0 or args.hazard_walks < 1 or args.hazard_cost < 0:
+        raise UserError(f"--hazard-rounds must be 0 or more, --hazard-walks at least 1 and --hazard-cost non-negative, "
+                        f"got {args.hazard_rounds}, {args.hazard_walks} and {args.hazard_cost}")
     if args.runoff_routes and not args.route_trials:
         raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
     tolerances = corner_tolerances(args.corner_tolerances, "--corner-tolerances")
@@ -759,19 +823,39 @@ def main() -> None:
     start_sims.close()
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
+    hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
+              "seed": HAZARD_SEED + args.seed, "corner_tolerance": tolerances[0], "episodes": 0, "wall_time_s": 0.0,
+              "walks_upset": {}}
     for s, name, label in plan_keys:
-        runner = ProbeRunner.from_args(in_frame(agent, name), layout, args)
-        try:
-            result = plan(layout, runner, start_states[s], mode=args.mode, band=args.band, margin=args.margin,
-                          edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
-                          neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
-                          journal_path=journals[label], resume=args.resume,
-                          label=f" {label}" if several else "")
-        finally:
-            runner.close()
-        plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
-                        for c in plan_to_json(layout, result)]
-        probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
+        tally, penalty = {}, {}
+        base = journals[label].name.replace(".journal.jsonl", "")
+        for r in range(args.hazard_rounds + 1):
+            path = journals[label].with_name(f"{base}.hazard{r}.journal.jsonl") if r else journals[label]
+            runner = ProbeRunner.from_args(in_frame(agent, name), layout, args)
+            try:
+                result = plan(layout, runner, start_states[s], mode=args.mode, band=args.band, margin=args.margin,
+                              edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
+                              neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
+                              journal_path=path, resume=args.resume, edge_penalty=penalty,
+                              label=(f" {label}" if several else "") + (f" hazard round {r}" if r else ""))
+            finally:
+                runner.close()
+            plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
+                            for c in plan_to_json(layout, result)]
+            probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
+            if r == args.hazard_rounds:
+                break
+            from eval_corrected import evaluate_routes, route_of_cell
+            t1 = time.time()
+            reached = [c for c in plans[label] if c["reached"]]
+            res = evaluate_routes(agent, layout, [route_of_cell(dict(c, corner_tolerance=tolerances[0])) for c in reached],
+                                  args.hazard_walks, success_radius=success_radius, seed=HAZARD_SEED + args.seed + r,
+                                  journal=journals[label].with_name(f"{base}.hazard{r}.walks.jsonl"), resume=args.resume)
+            tally_upsets(layout, reached, res, tally)
+            penalty = hazard_penalty(tally, args.hazard_cost)
+            hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()) if reached else 0.0)
+            hazard["episodes"] += len(reached) * args.hazard_walks
+            hazard["wall_time_s"] += time.time() - t1
     plans = with_corner_tolerances(plans, tolerances)
     cells, frame_summary = merge_frame_plans(plans)
     route_trials = None
@@ -804,7 +888,8 @@ def main() -> None:
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,
            "probes": probes, "env_steps": env_steps, "wall_time_s": wall,
            "reached_cells": n_reached, "success_radius": success_radius, "frames": frame_summary,
-           **({"route_trials": route_trials} if route_trials else {}), "args": asdict(args)}
+           **({"route_trials": route_trials} if route_trials else {}),
+           **({"hazard": hazard} if args.hazard_rounds else {}), "args": asdict(args)}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(doc)))
     png = out.with_suffix(".png")
     plot_plan(layout, cells, png, f"{layout.name}: {n_reached}/{len(cells)} cells reached "
@@ -816,6 +901,9 @@ def main() -> None:
         print(f"route trials: {route_trials['episodes']:,} walks in {route_trials['wall_time_s']:.0f} s; "
               f"{route_trials['cells_ended_inside_every_walk']} cells ended inside in all their walks; "
               "walks that fell or turned over: " + ", ".join(f"{f} {v['walks_upset']:.1%}" for f, v in frame_summary.items()))
+    if args.hazard_rounds:
+        print(f"hazard rounds: {hazard['episodes']:,} walks in {hazard['wall_time_s']:.0f} s; walks that fell or turned "
+              "over, by round: " + ", ".join(f"{f} " + "/".join(f"{u:.1%}" for u in v) for f, v in hazard["walks_upset"].items()))
     if route_trials and "runoff" in route_trials:
         r = route_trials["runoff"]
         print(f"runoff: {r['episodes']:,} more walks of up to {r['routes']} routes in each of {r['cells']} cells "

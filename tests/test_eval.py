@@ -264,6 +264,8 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
      "give --route-trials too"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--corner-tolerances", "-1"],
      "--corner-tolerances must be"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--hazard-rounds", "1", "--hazard-walks", "0"],
+     "--hazard-walks at least 1"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan

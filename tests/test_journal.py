@@ -112,3 +112,36 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     assert len(reached) == sum(c["reached"] for c in first["cells"]) >= 1
     assert all(c["route_trials"]["in_cell"] == 0 for c in reached)    # no walk ended inside any more
     assert resumed["route_trials"]["runoff"]["cells"] == 0             # so no cell has finalists to run off
+
+
+def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path):
+    ckpt = tmp_path / "p.safetensors"
+    torch.manual_seed(0)
+    save_policy(ckpt, Agent(), {"env": "ant_open", "goal_radius": 3.0, "success_radius": 0.5})
+    args = ["dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
+            "--hazard-rounds", "2", "--hazard-walks", "2",
+            "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl")]
+    r = _cli(*args)
+    assert r.returncode == 0, r.stderr
+    for name in ("j.journal.jsonl", "j.hazard1.journal.jsonl", "j.hazard2.journal.jsonl",
+                 "j.hazard0.walks.jsonl", "j.hazard1.walks.jsonl"):       # each round's probes, and the walks between
+        assert (tmp_path / name).exists(), name
+    first = json.loads((tmp_path / "plan.json").read_text())
+    h = first["hazard"]
+    assert h["rounds"] == 2 and len(h["walks_upset"]["r0"]) == 2 and all(0 <= u <= 1 for u in h["walks_upset"]["r0"])
+    assert h["episodes"] >= 2 * 2          # every reached cell of each of the two walked rounds, twice
+    r = _cli(*args, "--resume")
+    assert r.returncode == 0, r.stderr
+    resumed = json.loads((tmp_path / "plan.json").read_text())
+    assert [c["path"] for c in resumed["cells"]] == [c["path"] for c in first["cells"]]
+    assert resumed["hazard"]["walks_upset"] == h["walks_upset"]
+    # the first round's walks recorded as all falling: a resumed run reads them back, not walks afresh
+    walks = tmp_path / "j.hazard0.walks.jsonl"
+    lines = walks.read_text().splitlines()
+    recs = [json.loads(x) for x in lines[1:]]
+    for rec in recs:
+        rec["results"]["fell"] = [True] * len(rec["results"]["fell"])
+    walks.write_text("\n".join([lines[0], *map(json.dumps, recs)]) + "\n")
+    r = _cli(*args, "--resume")
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "plan.json").read_text())["hazard"]["walks_upset"]["r0"][0] == 1.0

@@ -234,6 +234,48 @@ def test_contact_cost_charges_edges_whose_trials_touch_a_wall(tmp_path):
     assert (res["dist"][3:][beyond] >= plain["dist"][3:][beyond] + c - 1e-9).all()
 
 
+def test_upsets_count_against_the_edge_nearest_to_where_the_walk_went_down():
+    """A walk counts on its path's edges up to the one nearest its end, and as an upset there if it
+    fell or turned over; the penalty is -cost * ln(1 - upsets / (walks + 1))."""
+    layout = small_layout()
+    cells = [{"path": [[0.5, 0.5], [1.5, 0.5], [2.5, 0.5], [3.5, 0.5]]}, {"path": [[0.5, 0.5]]}]
+    res = {"final_xy": np.array([[[3.4, 0.6], [2.4, 0.9], [0.6, 0.4]], [[0.5, 0.5]] * 3]),
+           "fell": np.array([[False, True, False], [True, False, False]]),
+           "flipped": np.array([[False, False, True], [False] * 3])}
+    tally = {}
+    dp.tally_upsets(layout, cells, res, tally)
+    # upright to the end; fell beside the second edge; turned over on the first. The start cell's
+    # route has no edge to blame
+    assert tally == {((0, 0), (1, 0)): [1, 3], ((1, 0), (2, 0)): [1, 2], ((2, 0), (3, 0)): [0, 1]}
+    penalty = dp.hazard_penalty(tally, 10.0)
+    assert set(penalty) == {((0, 0), (1, 0)), ((1, 0), (2, 0))}
+    assert penalty[(0, 0), (1, 0)] == pytest.approx(-10 * np.log(1 - 1 / 4))
+    assert penalty[(1, 0), (2, 0)] == pytest.approx(-10 * np.log(1 - 1 / 3))
+    assert dp.grid_index(layout, [-0.5, 5.5]) == (-1, 5)        # a margin cell, not clipped into the grid
+    dp.tally_upsets(layout, cells[:1], {k: v[:1] for k, v in res.items()}, tally)    # rounds pool
+    assert tally[(0, 0), (1, 0)] == [2, 6]
+
+
+def test_edge_penalties_add_to_the_edges_cost():
+    """Exact Dijkstra with `edge_penalty` gives networkx's distances with the penalties added."""
+    layout = small_layout()
+    penalty = {((1, j - 1), (2, j)): 1.5 for j in range(1, 6)}      # north-east into the column x in [2, 3)
+    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, edge_penalty=penalty, progress=False)
+    dg = nx.DiGraph()
+    for u, v in truth_graph(layout).edges():
+        for a, b in ((u, v), (v, u)):
+            length = float(np.linalg.norm(layout.cell_center(a) - layout.cell_center(b)))
+            dg.add_edge(a, b, weight=length + penalty.get((a, b), 0.0))
+    truth = nx.single_source_dijkstra_path_length(dg, (0, 0))
+    for cell, d in truth.items():
+        assert res["dist"][cell] == pytest.approx(d, abs=1e-9), cell
+    plain = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
+    # from (1, j - 1) an eastward step costs at most 2 m more, the charged diagonal 2.91
+    column = [j for j in range(1, 6) if np.isfinite(res["dist"][2, j])]
+    assert column and all(tuple(res["parent"][2, j]) != (1, j - 1) for j in column)
+    assert all(tuple(plain["parent"][2, j]) == (1, j - 1) for j in column)
+
+
 def into_last_column(p):
     return p.dst[0] == 5
 
