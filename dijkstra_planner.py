@@ -45,9 +45,9 @@ Walks feed back into the probes' graph with `--hazard-rounds R`: every plan's ro
 `--hazard-walks` times from the start, each walk that fell or turned over is put down to the edge of
 its route nearest to where it went down, and the plan is made again, each edge charged for its share
 of the walks that reached it and went down there (`tally_upsets`, `hazard_penalty`). A probe starts
-from a state saved at its cell's centre, a walk arrives at speed and cuts the corner: on AntTrap
-the probes round a wall's end tightly that walks hop onto (BENCHMARKS.md, "Walks that go down
-re-price the edges").
+from a state saved near its cell's centre, a walk arrives at speed and cuts corners: on AntTrap
+some policies' probes round a wall's end so tightly that walks hop onto it (BENCHMARKS.md, "Walks
+that go down re-price the edges").
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -843,17 +843,17 @@ def main() -> None:
             plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
                             for c in plan_to_json(layout, result)]
             probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
-            if r == args.hazard_rounds:
+            reached = [c for c in plans[label] if c["reached"]]
+            if r == args.hazard_rounds or not reached:
                 break
             from eval_corrected import evaluate_routes, route_of_cell
             t1 = time.time()
-            reached = [c for c in plans[label] if c["reached"]]
             res = evaluate_routes(agent, layout, [route_of_cell(dict(c, corner_tolerance=tolerances[0])) for c in reached],
                                   args.hazard_walks, success_radius=success_radius, seed=HAZARD_SEED + args.seed + r,
                                   journal=journals[label].with_name(f"{base}.hazard{r}.walks.jsonl"), resume=args.resume)
             tally_upsets(layout, reached, res, tally)
             penalty = hazard_penalty(tally, args.hazard_cost)
-            hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()) if reached else 0.0)
+            hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()))
             hazard["episodes"] += len(reached) * args.hazard_walks
             hazard["wall_time_s"] += time.time() - t1
     plans = with_corner_tolerances(plans, tolerances)
