@@ -73,7 +73,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.routes import CORNER_TOLERANCE, corner_tolerances
+from envs.routes import CORNER_TOLERANCE, corner_tolerances, segment_projection
 from envs.symmetry import frame_names, in_frame
 from policy import atomic_write, load_policy
 
@@ -508,19 +508,6 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
             "probes_run": probes_run, "probes_replayed": probes_replayed}
 
 
-def grid_index(layout: Layout, xy) -> tuple[int, int]:
-    """The planning cell (i, j) of a point (2,) in metres, margin cells included (not clipped)."""
-    return tuple(int(v) for v in np.floor((np.asarray(xy, dtype=float) - np.asarray(layout.low)) / layout.cell_size))
-
-
-def nearest_segment(path: np.ndarray, xy: np.ndarray) -> int:
-    """Index of the segment (path[k], path[k + 1]) of a path (k + 2, 2) nearest to the point `xy` (2,)."""
-    a, b = path[:-1], path[1:]
-    ab = b - a
-    t = np.clip(np.einsum("ij,ij->i", xy - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
-    return int(np.argmin(np.linalg.norm(a + t[:, None] * ab - xy, axis=1)))
-
-
 def tally_upsets(layout: Layout, cells: list[dict], res: dict, tally: dict) -> None:
     """Add walks to `tally` {(src, dst): [upsets, walks]}, keyed by the edges (cell indices) of a plan's
     paths. `res` is `evaluate_routes` of the routes to the plan cell records `cells`, in order. A walk
@@ -528,11 +515,12 @@ def tally_upsets(layout: Layout, cells: list[dict], res: dict, tally: dict) -> N
     position), and as an upset there; a walk that stayed upright counts on every edge."""
     for c, ends, upsets in zip(cells, res["final_xy"], res["fell"] | res["flipped"]):
         path = np.asarray(c["path"], dtype=float).reshape(-1, 2)
-        edges = [(grid_index(layout, a), grid_index(layout, b)) for a, b in zip(path[:-1], path[1:])]
+        if len(path) < 2:
+            continue          # the start cell's route: no edge to blame
+        index = [tuple(v) for v in layout.cell_of(path, clip=False).tolist()]      # margin cells keep theirs
+        edges = list(zip(index[:-1], index[1:]))
         for xy, upset in zip(ends, upsets):
-            if not edges:
-                break
-            last = nearest_segment(path, xy) if upset else len(edges) - 1
+            last = int(np.argmin(segment_projection(xy, path[:-1], path[1:])[1])) if upset else len(edges) - 1
             for e in edges[:last + 1]:
                 tally.setdefault(e, [0, 0])[1] += 1
             tally[edges[last]][0] += int(upset)

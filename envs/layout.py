@@ -74,10 +74,11 @@ class Layout:
         """Centre (2,) in metres of cell `index` = (i, j), i along x, j along y."""
         return np.asarray(self.low) + (np.asarray(index, dtype=float) + 0.5) * self.cell_size
 
-    def cell_of(self, xy) -> np.ndarray:
-        """Cell index (..., 2) of positions `xy` (..., 2), clipped into the grid."""
+    def cell_of(self, xy, clip: bool = True) -> np.ndarray:
+        """Cell index (..., 2) of positions `xy` (..., 2), clipped into the grid (`clip=False`: the
+        planner's margin cells outside it keep their indices, below 0 or from the resolution on)."""
         idx = np.floor((np.asarray(xy, dtype=float) - np.asarray(self.low)) / self.cell_size)
-        return np.clip(idx, 0, np.asarray(self.resolution) - 1).astype(int)
+        return (np.clip(idx, 0, np.asarray(self.resolution) - 1) if clip else idx).astype(int)
 
     def clip_to_bounds(self, xy) -> np.ndarray:
         return np.clip(np.asarray(xy, dtype=float), self.low, self.high)

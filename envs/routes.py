@@ -98,6 +98,14 @@ def preview_points(wps: np.ndarray, goal_i: np.ndarray, last: np.ndarray, ahead:
     return wps[rows, np.where(far.any(1), far.argmax(1), last)]
 
 
+def segment_projection(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where points `xy` (..., 2) project onto the segments a -> b (..., 2; broadcast): the fraction (...)
+    of the way along each, clipped to [0, 1], and the distance (...) in m from the point to the segment."""
+    seg = b - a
+    t = np.clip(((xy - a) * seg).sum(-1) / np.maximum((seg ** 2).sum(-1), 1e-12), 0.0, 1.0)
+    return t, np.linalg.norm(xy - (a + t[..., None] * seg), axis=-1)
+
+
 def route_position(wps: np.ndarray, wp_i: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """How far along its route each torso is (E,), m: the arc length of its projection onto the
     nearer of the two legs before waypoint `wp_i` (the one into it, and the one into the waypoint
@@ -109,10 +117,7 @@ def route_position(wps: np.ndarray, wp_i: np.ndarray, xy: np.ndarray) -> np.ndar
     best_s, best_d = np.zeros(E), np.full(E, np.inf)
     for back in (2, 1):
         j = np.clip(wp_i - back, 0, K - 2)
-        a, b = wps[rows, j], wps[rows, j + 1]
-        seg = b - a
-        t = np.clip(((xy - a) * seg).sum(1) / np.maximum((seg ** 2).sum(1), 1e-12), 0.0, 1.0)
-        d = np.linalg.norm(xy - (a + t[:, None] * seg), axis=1)
+        t, d = segment_projection(xy, wps[rows, j], wps[rows, j + 1])
         nearer = d < best_d
         best_s[nearer], best_d[nearer] = (start[rows, j] + t * legs[rows, j])[nearer], d[nearer]
     return best_s

@@ -251,7 +251,7 @@ def test_upsets_count_against_the_edge_nearest_to_where_the_walk_went_down():
     assert set(penalty) == {((0, 0), (1, 0)), ((1, 0), (2, 0))}
     assert penalty[(0, 0), (1, 0)] == pytest.approx(-10 * np.log(1 - 1 / 4))
     assert penalty[(1, 0), (2, 0)] == pytest.approx(-10 * np.log(1 - 1 / 3))
-    assert dp.grid_index(layout, [-0.5, 5.5]) == (-1, 5)        # a margin cell, not clipped into the grid
+    assert tuple(layout.cell_of([-0.5, 5.5], clip=False)) == (-1, 5)     # a margin cell, not clipped into the grid
     dp.tally_upsets(layout, cells[:1], {k: v[:1] for k, v in res.items()}, tally)    # rounds pool
     assert tally[(0, 0), (1, 0)] == [2, 6]
 
