@@ -32,11 +32,17 @@ FRACTIONS = (0.5, 0.9, 1.0)
 class Args:
     runs: tuple[str, ...] = ()
     """baseline run folders (runs/<method>_<env>_<seed>), each with metrics.mcap and archive.safetensors"""
-    training_logs: tuple[str, ...] = ("results/base_policy_metrics.mcap", "results/ft_progress5_policy_metrics.mcap",
-                                      "results/ft_explore_policy_metrics.mcap", "results/study_ft_explore2_metrics.mcap",
-                                      "results/study_ft_wallshy_metrics.mcap", "results/policy_metrics.mcap")
-    """the shipped policy's training, in order: the pretraining, then each fine-tune of its config's
-    init_from chain (ft_progress5, ft_explore, ft_explore2, ft_wallshy, ft_fall)"""
+    training_logs: tuple[str, ...] = (
+        "results/base_policy_metrics.mcap", "results/ft_progress5_policy_metrics.mcap",
+        "results/ft_explore_policy_metrics.mcap", "results/study_ft_explore2_metrics.mcap",
+        "results/study_ft_wallshy_metrics.mcap", "results/ft_fall_policy_metrics.mcap",
+        "results/ft_routes3_policy_metrics.mcap", "results/study_ft_speed10_metrics.mcap",
+        "results/study_ft_speedx_metrics.mcap", "results/ft_speedx_wide_policy_metrics.mcap",
+        *(f"results/study_ft_{n}_metrics.mcap" for n in ("speedx_wide2", "speedy", "speedz", "free", "height", "ct")),
+        "results/policy_metrics.mcap")
+    """the shipped policy's training: the pretraining, each fine-tune of its config's init_from chain
+    (ft_progress5 ... ft_speedx_wide), the six fine-tunes of ft_speedx_wide whose weight average
+    (policy_soup.py) it was fine-tuned from, and that last fine-tune (ft_soup)"""
     plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
     out: str = "results/search_cost.json"
 
