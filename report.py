@@ -87,7 +87,8 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
     if gen.exists():
         linked.append(gen)
     item("Videos",
-         "The ant following the plan to the farthest reached cell (waypoints white, goal red).",
+         "The shipped policy following the plan toward the farthest reached cell, for up to 20 s of simulated time\n"
+         "(`--seconds`; waypoints white, goal red).",
          "MUJOCO_GL=egl python render.py --plan results/plan_<env>.json",
          [results / f"video_{e}.gif" for e in ENVS])
     return "\n".join(parts) + "\n", linked
