@@ -5,10 +5,11 @@
 
 `--routes` routes drawn at random (seed 0, `eval_corrected.sample_routes`), `--evals` evaluations
 each with the evaluator's rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, then the
-final cell held to the end of the episode), once per `--route-actions` mode. Per policy and mode,
-the fraction of episodes that came within 0.3 m of the final cell (`arrived`), ended within 0.5 m
-of it, ended by a fall, or ended alive on the ant's back (`flipped`); the mean final error (m); and
-the worst single evaluation's fraction of routes that fell or flipped. Without `--independent`
+final cell held to the end of the episode), once per `--route-actions` mode and `--lookaheads`
+value. Per policy and variant, the fraction of episodes that came within 0.3 m of the final cell
+(`arrived`), ended within 0.5 m of it, ended by a fall, or ended alive on the ant's back
+(`flipped`); the mean final error (m); and the worst single evaluation's fraction of routes that
+fell or flipped. Without `--independent`
 every route's evaluation k starts from the same reset noise (`shared_noise=True`, the protocol of
 the route JSONs before session 7), so routes that share a stretch fail together; with it each
 (route, evaluation) has its own noise and the fractions are independent trials. Writes `--out`
@@ -16,6 +17,7 @@ the route JSONs before session 7), so routes that share a stretch fail together;
 """
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from dataclasses import dataclass
@@ -30,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from envs import run_cli  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
+from eval_corrected import LOOKAHEAD, evaluate_routes, load_plan, routes_from_plan, sample_routes  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 
@@ -45,6 +47,8 @@ class Args:
     independently (with shared noise one event fails a whole branch)"""
     route_actions: tuple[str, ...] = ("mean",)
     """controller modes to compare (eval_corrected.py --route-actions): mean, sample"""
+    lookaheads: tuple[float, ...] = (LOOKAHEAD,)
+    """look-aheads (m) to compare (eval_corrected.py --lookahead)"""
     out: str = "bench/results/route_outcomes.json"
 
 
@@ -60,13 +64,15 @@ def main() -> None:
     print("| policy | arrived | final error < 0.5 m | mean final error | fell | flipped | worst evaluation |")
     for ck in args.ckpts:
         agent, _ = load_policy(ck)
-        for mode in args.route_actions:
+        for mode, lookahead in itertools.product(args.route_actions, args.lookaheads):
             res = evaluate_routes(agent, layout, chosen, args.evals, success_radius=0.3, route_actions=mode,
-                                  shared_noise=not args.independent, progress=False)
+                                  lookahead=lookahead, shared_noise=not args.independent, progress=False)
             err = np.linalg.norm(res["final_xy"] - targets[:, None], axis=2)
-            key = ck if len(args.route_actions) == 1 else f"{ck} ({mode})"
+            variant = ([mode] * (len(args.route_actions) > 1)
+                       + [f"look-ahead {lookahead:g} m"] * (len(args.lookaheads) > 1))
+            key = f"{ck} ({', '.join(variant)})" if variant else ck
             r = out["policies"][key] = {
-                "route_actions": mode, "arrived": float((res["arrival"] >= 0).mean()),
+                "route_actions": mode, "lookahead": lookahead, "arrived": float((res["arrival"] >= 0).mean()),
                 "final_error_below_0.5m": float((err < 0.5).mean()), "mean_final_error_m": float(err.mean()),
                 "fell": float(res["fell"].mean()), "flipped": float(res["flipped"].mean()),
                 "worst_eval_fell_or_flipped": float((res["fell"] | res["flipped"]).mean(axis=0).max())}
