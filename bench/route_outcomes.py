@@ -9,11 +9,10 @@ final cell held to the end of the episode), once per `--route-actions` mode and 
 value. Per policy and variant, the fraction of episodes that came within 0.3 m of the final cell
 (`arrived`), ended within 0.5 m of it, ended by a fall, or ended alive on the ant's back
 (`flipped`); the mean final error (m); and the worst single evaluation's fraction of routes that
-fell or flipped. Without `--independent`
-every route's evaluation k starts from the same reset noise (`shared_noise=True`, the protocol of
-the route JSONs before session 7), so routes that share a stretch fail together; with it each
-(route, evaluation) has its own noise and the fractions are independent trials. Writes `--out`
-(JSON).
+fell or flipped. Without `--independent` every route's evaluation k starts from the same reset
+noise (`shared_noise=True`, the protocol of the route JSONs before session 7), so routes that share
+a stretch fail together; with it each (route, evaluation) has its own noise and the fractions are
+independent trials. Writes `--out` (JSON).
 """
 from __future__ import annotations
 
