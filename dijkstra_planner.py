@@ -47,7 +47,9 @@ its route nearest to where it went down, and the plan is made again, each edge c
 of the walks that reached it and went down there (`tally_upsets`, `hazard_penalty`). A probe starts
 from a state saved near its cell's centre, a walk arrives at speed and cuts corners: on AntTrap
 some policies' probes round a wall's end so tightly that walks hop onto it (BENCHMARKS.md, "Walks
-that go down re-price the edges").
+that go down re-price the edges"). The hazard is a place and the blame one edge, so the next plan
+may pass the same place by the edge beside the priced one; each further round prices that one too
+(BENCHMARKS.md, "More hazard rounds").
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
