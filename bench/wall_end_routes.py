@@ -4,8 +4,8 @@
 
 Every route out of AntTrap's U turns round the end of its top or bottom wall (x = 0, |y| = 3). A
 route is "tight" when its path holds the grid step from (-1.40625, |y| 3.75) to (-0.46875, 4.25),
-the diagonal that passes the wall's rounded end within a few cm, and "wide" when it holds the step
-a row further out, from (-1.40625, 4.25) to (-0.46875, 4.75) (BENCHMARKS.md, sessions 25 and 29).
+the diagonal nearest the wall's rounded end, and "wide" when it holds the step a row further out,
+from (-1.40625, 4.25) to (-0.46875, 4.75) (BENCHMARKS.md, sessions 25 and 29).
 Per plan, and per frame (and start) that gave the cells: the reached cells' routes tight / wide /
 neither, and from the plan's per-cell `route_trials` records (plans made with --route-trials) the
 cells whose walks ended inside in every walk and in at least half, and the share of walks that fell
@@ -14,6 +14,7 @@ or turned over, overall and on the tight routes. Prints a table; `--out` also wr
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections import Counter
 from dataclasses import dataclass
@@ -57,9 +58,10 @@ def corner_kind(path: list[list[float]]) -> str:
 
 def summarise(cells: list[dict]) -> dict:
     """Counts over reached cell records of a plan (`dijkstra_planner.plan_to_json`, merged)."""
-    kinds = Counter(corner_kind(c["path"]) for c in cells)
-    walked = [(c["route_trials"], corner_kind(c["path"])) for c in cells if c.get("route_trials")]
-    out = {"cells": len(cells), "tight": kinds["tight"], "wide": kinds["wide"], "neither": kinds["neither"]}
+    kinds = [corner_kind(c["path"]) for c in cells]
+    walked = [(c["route_trials"], k) for c, k in zip(cells, kinds) if c.get("route_trials")]
+    counts = Counter(kinds)
+    out = {"cells": len(cells), "tight": counts["tight"], "wide": counts["wide"], "neither": counts["neither"]}
     if walked:
         def upset_share(rows):
             walks = sum(t["walks"] for t, _ in rows)
@@ -90,7 +92,7 @@ def main() -> None:
     print("|---" * (len(cols) + 2) + "|")
     for name, groups in report.items():
         for g, row in groups.items():
-            vals = [("-" if row[k] != row[k] else f"{row[k]:.1%}") if isinstance(row.get(k), float)
+            vals = [("-" if math.isnan(row[k]) else f"{row[k]:.1%}") if isinstance(row.get(k), float)
                     else str(row.get(k, "")) for k in cols]
             print(f"| {name} | {g} | " + " | ".join(vals) + " |")
     if args.out:
