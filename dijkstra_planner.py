@@ -49,7 +49,9 @@ from a state saved near its cell's centre, a walk arrives at speed and cuts corn
 some policies' probes round a wall's end so tightly that walks hop onto it (BENCHMARKS.md, "Walks
 that go down re-price the edges"). The hazard is a place and the blame one edge, so the next plan
 may pass the same place by the edge beside the priced one; each further round prices that one too
-(BENCHMARKS.md, "More hazard rounds").
+(BENCHMARKS.md, "More hazard rounds"). `--hazard-blame source` charges every edge out of the blamed
+edge's cell instead, in one round, and a single upset in a thinly walked cell then closes the whole
+cell (BENCHMARKS.md, "Blaming the place").
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
 probe can bring any node more than `band` metres below it, and starts its probes in the slots that
@@ -168,6 +170,10 @@ class Args:
     hazard_cost: float = 10.0
     """m (--hazard-rounds): what going down on an edge costs; an edge with upsets in 5% of the walks
     that reached it costs 0.5 m more"""
+    hazard_blame: Literal["edge", "source"] = "edge"
+    """what a walk's upset is charged to (--hazard-rounds): the edge nearest to where it went down, or
+    every edge out of that edge's source cell, its upsets pooled over the walks that left the cell
+    (`hazard_penalty`)"""
     corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
     waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
@@ -528,11 +534,25 @@ def tally_upsets(layout: Layout, cells: list[dict], res: dict, tally: dict) -> N
             tally[edges[last]][0] += int(upset)
 
 
-def hazard_penalty(tally: dict, cost: float) -> dict:
-    """{edge: m} for `plan`'s `edge_penalty`: -cost * ln(1 - h), h = upsets / (walks + 1) capped at 0.9,
-    for the edges of a `tally_upsets` tally with upsets. Summed along a path it is cost times minus the
-    log of the chance to stay upright to its end."""
-    return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in tally.items() if u}
+def hazard_penalty(tally: dict, cost: float, blame: str = "edge",
+                   neighbours: list[tuple[int, int]] = NEIGHBOURS) -> dict:
+    """{edge: m} for `plan`'s `edge_penalty`: -cost * ln(1 - h), h = upsets / (walks + 1) capped at 0.9.
+    Summed along a path it is cost times minus the log of the chance to stay upright to its end.
+    blame "edge": h per edge of the `tally_upsets` tally, for the edges with upsets. "source": h per
+    cell, pooled over the tallied edges out of it (a walk leaves a cell by one edge, so their walks
+    add up to those that reached it), charged to every edge out of the cell at the grid offsets
+    `neighbours`, walked or not: the edge beside a blamed one passes the same place."""
+    if blame == "edge":
+        rates = tally
+    elif blame == "source":
+        by_cell: dict = {}
+        for (src, _), (u, n) in tally.items():
+            pooled = by_cell.setdefault(src, [0, 0])
+            pooled[0], pooled[1] = pooled[0] + u, pooled[1] + n
+        rates = {(src, (src[0] + di, src[1] + dj)): un for src, un in by_cell.items() for di, dj in neighbours}
+    else:
+        raise ValueError(f"unknown blame '{blame}'")
+    return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in rates.items() if u}
 
 
 def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
@@ -814,8 +834,10 @@ def main() -> None:
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
     hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
-              "seed": HAZARD_SEED + args.seed, "corner_tolerance": tolerances[0], "episodes": 0, "wall_time_s": 0.0,
+              "blame": args.hazard_blame, "seed": HAZARD_SEED + args.seed, "corner_tolerance": tolerances[0],
+              "episodes": 0, "wall_time_s": 0.0,
               "walks_upset": {}}
+    neighbours = neighbour_offsets(layout.cell_size, args.neighbour_radius)
     for s, name, label in plan_keys:
         tally, penalty = {}, {}
         base = journals[label].name.replace(".journal.jsonl", "")
@@ -825,7 +847,7 @@ def main() -> None:
             try:
                 result = plan(layout, runner, start_states[s], mode=args.mode, band=args.band, margin=args.margin,
                               edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
-                              neighbours=neighbour_offsets(layout.cell_size, args.neighbour_radius),
+                              neighbours=neighbours,
                               journal_path=path, resume=args.resume, edge_penalty=penalty,
                               label=(f" {label}" if several else "") + (f" hazard round {r}" if r else ""))
             finally:
@@ -842,7 +864,7 @@ def main() -> None:
                                   args.hazard_walks, success_radius=success_radius, seed=HAZARD_SEED + args.seed + r,
                                   journal=journals[label].with_name(f"{base}.hazard{r}.walks.jsonl"), resume=args.resume)
             tally_upsets(layout, reached, res, tally)
-            penalty = hazard_penalty(tally, args.hazard_cost)
+            penalty = hazard_penalty(tally, args.hazard_cost, args.hazard_blame, neighbours)
             hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()))
             hazard["episodes"] += len(reached) * args.hazard_walks
             hazard["wall_time_s"] += time.time() - t1

@@ -256,6 +256,17 @@ def test_upsets_count_against_the_edge_nearest_to_where_the_walk_went_down():
     assert tally[(0, 0), (1, 0)] == [2, 6]
 
 
+def test_source_blame_charges_every_edge_out_of_the_cell_its_walks_left():
+    """With blame "source" a cell's upsets are pooled over the edges out of it and charged to all its
+    edges, the unwalked ones too; cells with no upsets cost nothing."""
+    tally = {((0, 0), (1, 0)): [1, 3], ((0, 0), (1, 1)): [2, 5], ((1, 0), (2, 0)): [0, 2]}
+    penalty = dp.hazard_penalty(tally, 10.0, "source", neighbours=[(1, 0), (1, 1), (0, 1)])
+    assert set(penalty) == {((0, 0), (1, 0)), ((0, 0), (1, 1)), ((0, 0), (0, 1))}
+    for m in penalty.values():
+        assert m == pytest.approx(-10 * np.log(1 - 3 / 9))
+    assert dp.hazard_penalty(tally, 10.0, "edge")[(0, 0), (1, 1)] == pytest.approx(-10 * np.log(1 - 2 / 6))
+
+
 def test_edge_penalties_add_to_the_edges_cost():
     """Exact Dijkstra with `edge_penalty` gives networkx's distances with the penalties added."""
     layout = small_layout()
