@@ -50,7 +50,7 @@ some policies' probes round a wall's end so tightly that walks hop onto it (BENC
 that go down re-price the edges"). The hazard is a place and the blame one edge, so the next plan
 may pass the same place by the edge beside the priced one; each further round prices that one too
 (BENCHMARKS.md, "More hazard rounds"). `--hazard-blame source` charges every edge out of the blamed
-edge's cell instead, in one round, and a single upset in a thinly walked cell then closes the whole
+edge's cell instead, in one round, and a single upset in a thinly walked cell then prices the whole
 cell (BENCHMARKS.md, "Blaming the place").
 
 Probes run batched in the vector env. Async mode (default) settles a node as soon as no pending
