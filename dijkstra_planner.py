@@ -174,6 +174,9 @@ class Args:
     """what a walk's upset is charged to (--hazard-rounds): the edge nearest to where it went down, or
     every edge out of that edge's source cell, its upsets pooled over the walks that left the cell
     (`hazard_penalty`)"""
+    hazard_prior: float = 0.0
+    """walks (--hazard-rounds): how many walks' worth of the plan's mean upset rate each rate is shrunk
+    toward, and an edge then costs only what it is riskier than the mean (`hazard_penalty`). 0: off"""
     corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """m: how far off its straight line the look-ahead of a walk, and of the evaluation, may skip a
     waypoint (`envs.routes.follow_route`); recorded per cell. With several (and --route-trials), every
@@ -535,13 +538,16 @@ def tally_upsets(layout: Layout, cells: list[dict], res: dict, tally: dict) -> N
 
 
 def hazard_penalty(tally: dict, cost: float, blame: str = "edge",
-                   neighbours: list[tuple[int, int]] = NEIGHBOURS) -> dict:
+                   neighbours: list[tuple[int, int]] = NEIGHBOURS, prior: float = 0.0) -> dict:
     """{edge: m} for `plan`'s `edge_penalty`: -cost * ln(1 - h), h = upsets / (walks + 1) capped at 0.9.
     Summed along a path it is cost times minus the log of the chance to stay upright to its end.
     blame "edge": h per edge of the `tally_upsets` tally, for the edges with upsets. "source": h per
     cell, pooled over the tallied edges out of it (a walk leaves a cell by one edge, so their walks
     add up to those that reached it), charged to every edge out of the cell at the grid offsets
-    `neighbours`, walked or not: the edge beside a blamed one passes the same place."""
+    `neighbours`, walked or not: the edge beside a blamed one passes the same place.
+    `prior` > 0 (walks): h = (upsets + prior * h0) / (walks + prior), h0 the mean rate over all of
+    them, and the charge -cost * ln((1 - h) / (1 - h0)), none where that is not positive, so that
+    one upset in a few walks counts for less, and an edge as safe as the average costs nothing."""
     if blame == "edge":
         rates = tally
     elif blame == "source":
@@ -552,7 +558,13 @@ def hazard_penalty(tally: dict, cost: float, blame: str = "edge",
         rates = {(src, (src[0] + di, src[1] + dj)): un for src, un in by_cell.items() for di, dj in neighbours}
     else:
         raise ValueError(f"unknown blame '{blame}'")
-    return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in rates.items() if u}
+    if prior <= 0:
+        return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in rates.items() if u}
+    walked = {e: un for e, un in rates.items() if un[1]}
+    h0 = sum(u for u, _ in walked.values()) / max(sum(n for _, n in walked.values()), 1)
+    charge = {e: -cost * float(np.log((1 - min((u + prior * h0) / (n + prior), 0.9)) / (1 - h0)))
+              for e, (u, n) in walked.items() if u}
+    return {e: m for e, m in charge.items() if m > 0}
 
 
 def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
@@ -792,9 +804,10 @@ def main() -> None:
     if args.route_trials < 0 or args.runoff_routes < 0 or args.runoff_trials < 1:
         raise UserError(f"--route-trials and --runoff-routes must be 0 or more and --runoff-trials at least 1, got "
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
-    if args.hazard_rounds < 0 or args.hazard_walks < 1 or args.hazard_cost < 0:
-        raise UserError(f"--hazard-rounds must be 0 or more, --hazard-walks at least 1 and --hazard-cost non-negative, "
-                        f"got {args.hazard_rounds}, {args.hazard_walks} and {args.hazard_cost}")
+    if args.hazard_rounds < 0 or args.hazard_walks < 1 or args.hazard_cost < 0 or args.hazard_prior < 0:
+        raise UserError(f"--hazard-rounds must be 0 or more, --hazard-walks at least 1 and --hazard-cost and "
+                        f"--hazard-prior non-negative, got {args.hazard_rounds}, {args.hazard_walks}, "
+                        f"{args.hazard_cost} and {args.hazard_prior}")
     if args.runoff_routes and not args.route_trials:
         raise UserError("--runoff-routes walks the best routes of --route-trials again: give --route-trials too")
     tolerances = corner_tolerances(args.corner_tolerances, "--corner-tolerances")
@@ -834,7 +847,8 @@ def main() -> None:
     t0 = time.time()
     plans, probes, env_steps = {}, 0, 0
     hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
-              "blame": args.hazard_blame, "seed": HAZARD_SEED + args.seed, "corner_tolerance": tolerances[0],
+              "blame": args.hazard_blame, "prior": args.hazard_prior, "seed": HAZARD_SEED + args.seed,
+              "corner_tolerance": tolerances[0],
               "episodes": 0, "wall_time_s": 0.0,
               "walks_upset": {}}
     neighbours = neighbour_offsets(layout.cell_size, args.neighbour_radius)
@@ -864,7 +878,7 @@ def main() -> None:
                                   args.hazard_walks, success_radius=success_radius, seed=HAZARD_SEED + args.seed + r,
                                   journal=journals[label].with_name(f"{base}.hazard{r}.walks.jsonl"), resume=args.resume)
             tally_upsets(layout, reached, res, tally)
-            penalty = hazard_penalty(tally, args.hazard_cost, args.hazard_blame, neighbours)
+            penalty = hazard_penalty(tally, args.hazard_cost, args.hazard_blame, neighbours, args.hazard_prior)
             hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()))
             hazard["episodes"] += len(reached) * args.hazard_walks
             hazard["wall_time_s"] += time.time() - t1

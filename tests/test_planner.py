@@ -267,6 +267,19 @@ def test_source_blame_charges_every_edge_out_of_the_cell_its_walks_left():
     assert dp.hazard_penalty(tally, 10.0, "edge")[(0, 0), (1, 1)] == pytest.approx(-10 * np.log(1 - 2 / 6))
 
 
+def test_a_prior_shrinks_each_rate_toward_the_mean_and_charges_only_what_is_above_it():
+    """prior A: h = (u + A h0) / (n + A), h0 the pooled rate, charged -cost ln((1 - h) / (1 - h0)) where positive."""
+    tally = {((0, 0), (1, 0)): [1, 3], ((0, 0), (1, 1)): [2, 5], ((1, 0), (2, 0)): [0, 2], ((2, 0), (3, 0)): [1, 30]}
+    h0 = 4 / 40
+    penalty = dp.hazard_penalty(tally, 10.0, "edge", prior=4.0)
+    assert set(penalty) == {((0, 0), (1, 0)), ((0, 0), (1, 1))}      # the 1-in-30 edge is safer than the mean
+    assert penalty[(0, 0), (1, 0)] == pytest.approx(-10 * np.log((1 - (1 + 0.4) / 7) / (1 - h0)))
+    assert penalty[(0, 0), (1, 1)] == pytest.approx(-10 * np.log((1 - (2 + 0.4) / 9) / (1 - h0)))
+    by_cell = dp.hazard_penalty(tally, 10.0, "source", neighbours=[(1, 0), (0, 1)], prior=4.0)
+    assert set(by_cell) == {((0, 0), (1, 0)), ((0, 0), (0, 1))}        # cell (0, 0): 3 in 8; (2, 0): 1 in 30
+    assert by_cell[(0, 0), (0, 1)] == pytest.approx(-10 * np.log((1 - (3 + 0.4) / 12) / (1 - h0)))
+
+
 def test_edge_penalties_add_to_the_edges_cost():
     """Exact Dijkstra with `edge_penalty` gives networkx's distances with the penalties added."""
     layout = small_layout()
