@@ -551,20 +551,22 @@ def hazard_penalty(tally: dict, cost: float, blame: str = "edge",
     if blame == "edge":
         rates = tally
     elif blame == "source":
-        by_cell: dict = {}
+        rates = {}
         for (src, _), (u, n) in tally.items():
-            pooled = by_cell.setdefault(src, [0, 0])
+            pooled = rates.setdefault(src, [0, 0])
             pooled[0], pooled[1] = pooled[0] + u, pooled[1] + n
-        rates = {(src, (src[0] + di, src[1] + dj)): un for src, un in by_cell.items() for di, dj in neighbours}
     else:
         raise ValueError(f"unknown blame '{blame}'")
     if prior <= 0:
-        return {e: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for e, (u, n) in rates.items() if u}
-    walked = {e: un for e, un in rates.items() if un[1]}
-    h0 = sum(u for u, _ in walked.values()) / max(sum(n for _, n in walked.values()), 1)
-    charge = {e: -cost * float(np.log((1 - min((u + prior * h0) / (n + prior), 0.9)) / (1 - h0)))
-              for e, (u, n) in walked.items() if u}
-    return {e: m for e, m in charge.items() if m > 0}
+        charge = {k: -cost * float(np.log1p(-min(u / (n + 1.0), 0.9))) for k, (u, n) in rates.items() if u}
+    else:
+        h0 = sum(u for u, _ in rates.values()) / max(sum(n for _, n in rates.values()), 1)
+        excess = {k: -cost * float(np.log((1 - min((u + prior * h0) / (n + prior), 0.9)) / (1 - h0)))
+                  for k, (u, n) in rates.items() if u}
+        charge = {k: m for k, m in excess.items() if m > 0}
+    if blame == "source":
+        return {(src, (src[0] + di, src[1] + dj)): m for src, m in charge.items() for di, dj in neighbours}
+    return charge
 
 
 def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
@@ -848,9 +850,7 @@ def main() -> None:
     plans, probes, env_steps = {}, 0, 0
     hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
               "blame": args.hazard_blame, "prior": args.hazard_prior, "seed": HAZARD_SEED + args.seed,
-              "corner_tolerance": tolerances[0],
-              "episodes": 0, "wall_time_s": 0.0,
-              "walks_upset": {}}
+              "corner_tolerance": tolerances[0], "episodes": 0, "wall_time_s": 0.0, "walks_upset": {}}
     neighbours = neighbour_offsets(layout.cell_size, args.neighbour_radius)
     for s, name, label in plan_keys:
         tally, penalty = {}, {}
