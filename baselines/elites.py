@@ -29,6 +29,7 @@ from safetensors.torch import save_file
 from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout
+from envs.errors import interrupts_deferred
 from mcap_log import McapLogger
 from policy import atomic_write
 
@@ -129,7 +130,7 @@ def evaluate_policies(sims: AntGoalSims | Sequence[AntGoalSims], policies: MLPPo
     if len(lanes) == 1:
         done = [run(lanes[0])]
     else:
-        with ThreadPoolExecutor(len(lanes)) as pool:
+        with interrupts_deferred(), ThreadPoolExecutor(len(lanes)) as pool:
             done = list(pool.map(run, lanes))
     out = {"fitness": fitness, "descriptor": descriptor, "env_steps": sum(n for n, _ in done)}
     if transitions:

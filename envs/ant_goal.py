@@ -18,7 +18,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from envs.errors import UserError
+from envs.errors import UserError, interrupts_deferred
 from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
 from envs.layout import Layout, load_layout
 from envs.model import FRAME_SKIP, build_model
@@ -264,7 +264,8 @@ class AntGoalSims:
             # One contiguous block of rows per thread (finer blocks, for load balancing against
             # other processes, measured no faster: bench/bench_env.py, BENCHMARKS.md).
             bounds = np.linspace(0, n, min(self.nthread, n) + 1).astype(int).tolist()
-            list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
+            with interrupts_deferred():
+                list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
         return xy_before, qpos, qvel, touch
 
     def step(self, action: np.ndarray, idx=None):

@@ -542,3 +542,32 @@ def test_bad_actions_raise_value_error():
     with pytest.raises(ValueError, match="NaN or inf"):
         vec.step(np.full((4, 8), np.nan))
     vec.close()
+
+
+def test_a_stop_during_a_wait_on_worker_threads_is_raised_after_the_wait():
+    # an interrupt raised inside Condition.wait can break the pool's lock (a RuntimeError, no checkpoint):
+    # inside `interrupts_deferred` the stop waits until the workers are done, then raises KeyboardInterrupt
+    import os
+    import signal
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    from envs.errors import _interrupt, interrupts_deferred
+
+    def work(k: int) -> int:
+        if k == 0:
+            os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(0.3)                    # the main thread is waiting on the pool when the stop arrives
+        return k
+
+    finished = None
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_deferred(), ThreadPoolExecutor(2) as pool:
+                finished = list(pool.map(work, range(2)))
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert finished == [0, 1]
+    with pytest.raises(KeyboardInterrupt):  # outside the block a stop is raised at once
+        _interrupt(signal.SIGTERM, None)
