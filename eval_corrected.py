@@ -122,6 +122,9 @@ class Args:
     journal: str | None = None
     """episode journal (`episode_journal`), deleted once the outputs are written; default beside --out,
     <its name>.<env>[_<method>].journal.jsonl"""
+    episodes_out: str | None = None
+    """also write every episode's outcome here (.npz, `save_episodes`), for per-cell analysis: which
+    cells a plan or policy loses, and how"""
 
 
 
@@ -308,6 +311,20 @@ def subset_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict, keep
     """`corrected_metrics` of the units where `keep` (U,) is True: their cells and episodes alone."""
     sub = {k: v[keep] for k, v in res.items() if isinstance(v, np.ndarray)}
     return corrected_metrics(layout, [c for c, k in zip(cells, keep) if k], sub, aggregate)[0]
+
+
+def save_episodes(path: str | Path, cells: list[tuple[int, int]], targets: np.ndarray, res: dict) -> None:
+    """Write the per-episode results of `evaluate_units` as a compressed .npz (no pickled objects):
+    cells (U, 2) int, targets (U, 2) m, and objective, final_xy, fell, flipped, arrival, flip_step,
+    final_z, each (U, N[, 2]); read with `np.load(path)`."""
+    arrays = {"cells": np.asarray(cells, dtype=np.int64).reshape(-1, 2), "targets": np.asarray(targets),
+              **{k: v for k, v in res.items() if isinstance(v, np.ndarray)}}
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:     # a file object: given a name, numpy would append ".npz" to the temp name
+            np.savez_compressed(f, **arrays)
+
+    atomic_write(Path(path), write)
 
 
 def filled_cells(layout: Layout, archive) -> np.ndarray:
@@ -584,6 +601,9 @@ def main() -> None:
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
     figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
+    if args.episodes_out:
+        save_episodes(args.episodes_out, cells, targets, res)
+        figs.append(Path(args.episodes_out))
     journal.unlink(missing_ok=True)        # everything it held is in the outputs now
     print(json.dumps({layout.name: {method: row}}, indent=2))
     print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, figs)))

@@ -172,7 +172,7 @@ def test_planner_cli_writes_plan_and_png(tiny_plan):
 def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     d, _ = tiny_plan
     r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--out",
-             str(tmp_path / "m.json"), "--figures", str(tmp_path))
+             str(tmp_path / "m.json"), "--figures", str(tmp_path), "--episodes-out", str(tmp_path / "episodes.npz"))
     assert r.returncode == 0, r.stderr
     row = json.loads((tmp_path / "m.json").read_text())["ant_trap"][ec.METHOD]
     for key in ("qd_score", "coverage", "best", "dem", "num_evals", "aggregate", "episode_length", "plan", "ckpt",
@@ -181,6 +181,12 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     assert 0 < row["coverage"] <= 1 and row["num_evals"] == 1
     assert (tmp_path / "m.md").exists() and (tmp_path / "corrected_archive_ant_trap.png").exists()
     assert "training goal radius" not in r.stderr
+    # the episodes written beside the row give the row back
+    with np.load(tmp_path / "episodes.npz", allow_pickle=False) as ep:
+        episodes = {k: ep[k] for k in ep.files}
+    assert episodes["objective"].shape == (row["evaluated_cells"], 1) and episodes["final_xy"].shape[-1] == 2
+    again, _, _ = ec.corrected_metrics(load_layout("ant_trap"), [tuple(c) for c in episodes["cells"]], episodes)
+    assert again["coverage"] == row["coverage"] and again["dem"] == pytest.approx(row["dem"])
 
 
 def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_each_cell_in_its_frame(tiny_plan, tmp_path):
