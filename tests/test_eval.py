@@ -359,3 +359,29 @@ def test_shared_noise_starts_every_unit_alike_and_independent_noise_does_not(sha
     xy = res["final_xy"]                                           # (unit, eval, 2); only the noise moves it
     assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ either way
     assert np.allclose(xy[0], xy[1]) == np.allclose(xy[0], xy[2]) == shared_noise
+
+
+def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_path):
+    layout = load_layout("ant_trap")
+    cells = [(3, 4), (20, 5), (20, 25)]
+    targets = np.array([layout.cell_center(c) for c in cells])
+
+    def episodes(arrived_rows):            # 2 episodes per cell; a row that arrives ends at the centre
+        res = {"objective": np.zeros((3, 2)), "final_xy": np.repeat(targets[:, None] + 3.0, 2, axis=1),
+               "fell": np.zeros((3, 2), bool), "flipped": np.zeros((3, 2), bool), "arrival": np.full((3, 2), -1)}
+        for u in arrived_rows:
+            res["final_xy"][u], res["arrival"][u] = targets[u], 40
+        res["fell"][2] = 2 not in arrived_rows
+        return res
+
+    for name, rows in (("a", [0, 1, 2]), ("b", [0])):
+        ec.save_episodes(tmp_path / f"{name}.npz", cells, targets, episodes(rows))
+    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
+             "--figure", str(tmp_path / "c.png"))
+    assert r.returncode == 0, r.stderr
+    start_row = int(layout.cell_of(layout.start)[1])
+    below = sum(c[1] < start_row for c in cells[1:])
+    assert f"arrived in A only: 2 cells ({below} below" in r.stdout and "upset in 50.0%" in r.stdout
+    assert "arrived in B only: 0 cells" in r.stdout and (tmp_path / "c.png").exists()
+    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "missing.npz"))
+    assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr

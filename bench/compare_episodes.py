@@ -1,0 +1,116 @@
+"""Two evaluations of one layout, cell by cell, from their saved episodes (no simulation).
+
+    python eval_corrected.py --plan A --out runs/a.json --episodes-out runs/a.npz     # and the same for B
+    python bench/compare_episodes.py --episodes runs/a.npz runs/b.npz --env ant_trap --figure runs/a_vs_b.png
+
+A cell is "arrived" in an evaluation when at least half of its episodes came within the success
+radius of its target at some step (`eval_corrected.corrected_metrics`' arrived cells), "upset" in an
+episode that fell or ended on its back. Over the cells both evaluated: the cells arrived in one and
+not the other, split by the side of the start's row they lie on (on AntTrap the two ways out of the
+U), with how the losing side's episodes ended; and the cells whose descriptor error (mean distance
+from the final xy to the cell's centre, m) moved most. `--figure` draws the cells won and lost on the
+layout. The success radius is the evaluations' (`--success-radius` only names it for the printout).
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
+from policy import atomic_write  # noqa: E402
+
+KEYS = ("cells", "objective", "final_xy", "fell", "flipped", "arrival")
+
+
+@dataclass
+class Args:
+    episodes: tuple[str, str]
+    """the two `eval_corrected.py --episodes-out` files, A then B"""
+    env: str = "ant_trap"
+    """the layout both were evaluated on (name or JSON path)"""
+    top: int = 10
+    """how many of the cells whose descriptor error moved most to list"""
+    figure: str | None = None
+    """PNG of the cells arrived in one evaluation only"""
+
+
+def load_episodes(path: str) -> dict[str, np.ndarray]:
+    """An `eval_corrected.save_episodes` file as arrays, keyed by name."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            out = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as e:
+        raise UserError(f"'{path}' is not an eval_corrected.py --episodes-out file ({e})") from None
+    missing = [k for k in KEYS if k not in out]
+    if missing:
+        raise UserError(f"'{path}' lacks {', '.join(missing)}: write it with eval_corrected.py --episodes-out")
+    return out
+
+
+def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int], dict]:
+    """Per evaluated cell: arrived (bool), dem (m), upset (share of episodes), episodes."""
+    out = {}
+    for u, c in enumerate(map(tuple, ep["cells"].tolist())):
+        centre = np.asarray(layout.cell_center(c))
+        out[c] = {"arrived": bool((ep["arrival"][u] >= 0).mean() >= 0.5),
+                  "dem": float(np.linalg.norm(ep["final_xy"][u] - centre, axis=1).mean()),
+                  "upset": float((ep["fell"][u] | ep["flipped"][u]).mean()),
+                  "never_arrived": float((ep["arrival"][u] < 0).mean())}
+    return out
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    layout = load_layout(args.env)
+    a, b = (per_cell(load_episodes(p), layout) for p in args.episodes)
+    common = sorted(set(a) & set(b))
+    print(f"A {args.episodes[0]}: {len(a)} cells, {sum(v['arrived'] for v in a.values())} arrived; "
+          f"B {args.episodes[1]}: {len(b)} cells, {sum(v['arrived'] for v in b.values())} arrived; {len(common)} in both")
+    start_row = int(layout.cell_of(layout.start)[1])
+    only = {}
+    for name, win, lose in (("A", a, b), ("B", b, a)):
+        cells = [c for c in common if win[c]["arrived"] and not lose[c]["arrived"]]
+        only[name] = cells
+        below = sum(c[1] < start_row for c in cells)
+        upset = np.mean([lose[c]["upset"] for c in cells]) if cells else 0.0
+        print(f"arrived in {name} only: {len(cells)} cells ({below} below the start's row, {len(cells) - below} "
+              f"at or above); there the other's episodes were upset in {100 * upset:.1f}% of them")
+    moved = sorted(common, key=lambda c: abs(b[c]["dem"] - a[c]["dem"]), reverse=True)[:args.top]
+    print("cells whose descriptor error moved most (A -> B, m): " + ", ".join(
+        f"{tuple(np.round(layout.cell_center(c), 2).tolist())} {a[c]['dem']:.2f} -> {b[c]['dem']:.2f}" for c in moved))
+    dem_a, dem_b = (np.mean([x[c]["dem"] for c in common]) for x in (a, b))
+    print(f"DEM over the cells in both: A {dem_a:.2f}, B {dem_b:.2f}")
+    if args.figure:
+        draw(layout, only, args.episodes, Path(args.figure))
+        print(f"-> {args.figure}")
+
+
+def draw(layout: Layout, only: dict[str, list], names: tuple[str, str], path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from dijkstra_planner import draw_layout
+    fig, ax = plt.subplots(figsize=(6.5, 5.5))
+    for (name, cells), colour, label in zip(only.items(), ("tab:blue", "tab:red"), names):
+        if cells:
+            xy = np.array([layout.cell_center(c) for c in cells])
+            ax.scatter(xy[:, 0], xy[:, 1], s=14, marker="s", c=colour, label=f"arrived in {name} only ({len(cells)}): {Path(label).name}")
+    draw_layout(ax, layout)
+    ax.set_xlim(layout.low[0], layout.high[0])
+    ax.set_ylim(layout.low[1], layout.high[1])
+    if any(only.values()):
+        ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"{layout.name}: cells arrived at in one evaluation only", fontsize=9)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    run_cli(main)
