@@ -600,13 +600,13 @@ def main() -> None:
         table[layout.name][WALKED_METHOD] = {**subset_metrics(layout, cells, res, walked, args.aggregate), **common}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
-    figs = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
+    written = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
     if args.episodes_out:
         save_episodes(args.episodes_out, cells, targets, res)
-        figs.append(Path(args.episodes_out))
+        written.append(Path(args.episodes_out))
     journal.unlink(missing_ok=True)        # everything it held is in the outputs now
     print(json.dumps({layout.name: {method: row}}, indent=2))
-    print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, figs)))
+    print(f"-> {out}, {out.with_suffix('.md')}, " + ", ".join(map(str, written)))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ episode that fell or ended on its back. Over the cells both evaluated: the cells
 not the other, split by the side of the start's row they lie on (on AntTrap the two ways out of the
 U), with how the losing side's episodes ended; and the cells whose descriptor error (mean distance
 from the final xy to the cell's centre, m) moved most. `--figure` draws the cells won and lost on the
-layout. The success radius is the evaluations' (`--success-radius` only names it for the printout).
+layout. Arrival was judged by each evaluation with its own success radius.
 """
 from __future__ import annotations
 
