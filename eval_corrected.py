@@ -335,6 +335,21 @@ def filled_cells(layout: Layout, archive) -> np.ndarray:
     return filled
 
 
+def descriptor_errors(layout: Layout, cells: list[tuple[int, int]], final_xy: np.ndarray) -> np.ndarray:
+    """Per unit (U,), m: the mean distance from its episodes' final xy (U, N, 2) to its cell's centre
+    (NaN episodes left out)."""
+    if not len(cells):
+        return np.zeros(0)
+    centers = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
+    return np.nanmean(np.linalg.norm(final_xy - centers[:, None, :], axis=2), axis=1)
+
+
+def arrived_units(arrival: np.ndarray) -> np.ndarray:
+    """Per unit (U,) bool, from arrival steps (U, N) (-1: never): within the success radius at some
+    step in at least half of its episodes."""
+    return (arrival >= 0).mean(axis=1) >= 0.5
+
+
 def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
                       aggregate: str = "mean") -> tuple[dict, object, np.ndarray]:
     """QD-score, coverage, best (offset scale), DEM; the corrected archive and per-cell DEM (nx, ny).
@@ -351,8 +366,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     meas = agg(res["final_xy"], axis=1)
     if len(cells):
         archive.add(solution=np.arange(len(cells))[:, None], objective=obj, measures=meas)
-    centers = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
-    err = np.nanmean(np.linalg.norm(res["final_xy"] - centers[:, None, :], axis=2), axis=1) if len(cells) else np.zeros(0)
+    err = descriptor_errors(layout, cells, res["final_xy"])
     dem_grid = np.full(layout.resolution, np.nan)
     for c, e in zip(cells, err):
         dem_grid[tuple(c)] = e
@@ -362,7 +376,7 @@ def corrected_metrics(layout: Layout, cells: list[tuple[int, int]], res: dict,
     # The DEM of the cells the ant gets to: in at least half of their episodes it was within the
     # success radius of the target at some step (on AntTrap the rest are mostly routes too long for 250 steps).
     reached = res["arrival"] >= 0 if "arrival" in res else None
-    arrived = reached.mean(axis=1) >= 0.5 if reached is not None else np.zeros(len(cells), dtype=bool)
+    arrived = arrived_units(res["arrival"]) if reached is not None else np.zeros(len(cells), dtype=bool)
     metrics = {
         "qd_score": float(stats.qd_score) if stats.num_elites else 0.0,
         "coverage": float(stats.coverage),

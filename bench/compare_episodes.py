@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
+from eval_corrected import arrived_units, descriptor_errors  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 KEYS = ("cells", "objective", "final_xy", "fell", "flipped", "arrival")
@@ -55,15 +56,12 @@ def load_episodes(path: str) -> dict[str, np.ndarray]:
 
 
 def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int], dict]:
-    """Per evaluated cell: arrived (bool), dem (m), upset (share of episodes), episodes."""
-    out = {}
-    for u, c in enumerate(map(tuple, ep["cells"].tolist())):
-        centre = np.asarray(layout.cell_center(c))
-        out[c] = {"arrived": bool((ep["arrival"][u] >= 0).mean() >= 0.5),
-                  "dem": float(np.linalg.norm(ep["final_xy"][u] - centre, axis=1).mean()),
-                  "upset": float((ep["fell"][u] | ep["flipped"][u]).mean()),
-                  "never_arrived": float((ep["arrival"][u] < 0).mean())}
-    return out
+    """Per evaluated cell: arrived (bool), dem (m), upset (share of its episodes)."""
+    cells = [tuple(c) for c in ep["cells"].tolist()]
+    arrived, dem = arrived_units(ep["arrival"]), descriptor_errors(layout, cells, ep["final_xy"])
+    upset = (ep["fell"] | ep["flipped"]).mean(axis=1)
+    return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u])}
+            for u, c in enumerate(cells)}
 
 
 def main() -> None:
