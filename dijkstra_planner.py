@@ -129,6 +129,16 @@ class Args:
     wall (torso or shin, the QDax collision set): among ways through a corridor or around a corner
     the plan then takes the one that keeps off the walls, which is where the ant turns over. The
     planner sees only the contact, as a touch sensor would, not where the walls are. 0: off"""
+    off_axis_cost: float = 0.0
+    """an edge's cost is multiplied by 1 + off_axis_cost * |sin 2a|, a its heading: 1 along a row or
+    column, 1 + off_axis_cost on a 45 degree diagonal. The shipped policy turns over almost three times
+    as often per km on the maze's diagonal legs as on its row and column legs (bench/upset_places.py);
+    where the episode leaves time to spare, a longer way along the axes is the safer one. 0: off"""
+    turn_cost: float = 0.0
+    """metres added to an edge for each 90 degrees it turns from the edge into its source cell: with
+    --off-axis-cost, the ways along the axes are many and equally long, and this makes the plan take
+    the ones with the fewest turns (an L, not a staircase the look-ahead would cut back to the
+    diagonal). 0: off"""
     frames: tuple[str, ...] = ("r0",)
     """the ant's symmetries (envs/symmetry.py) to map the archive with: the policy is run through
     each in turn ("r0": as it is; "all": the 8), a plan is made per frame, and every cell keeps the
@@ -367,7 +377,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
          band: float = 1.0, margin: int = 0, edge_speed: float = 0.0, contact_cost: float = 0.0,
          step_dt: float = 0.05, neighbours: list[tuple[int, int]] = NEIGHBOURS,
          journal_path: Path | None = None, resume: bool = False, progress: bool = True, label: str = "",
-         edge_penalty: dict | None = None) -> dict:
+         edge_penalty: dict | None = None, off_axis_cost: float = 0.0, turn_cost: float = 0.0) -> dict:
     """Dijkstra from the start cell over the archive grid grown by `margin` cells on every side, each
     cell joined to the cells at the grid offsets `neighbours` (default the 8 neighbours).
 
@@ -382,7 +392,12 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
     `edge_speed` (m/s, 0: off) raises an edge's cost to edge_speed * its probe's time (steps of
     `step_dt` s) where that is more than its length; `contact_cost` (m, 0: off) adds that many metres
     times the fraction of the probe's trials that touched a wall; `edge_penalty` {(src, dst): m} adds its
-    metres to those edges (`hazard_penalty`). Cells are archive indices (i, j); margin cells
+    metres to those edges (`hazard_penalty`). `off_axis_cost` multiplies an edge's cost by
+    1 + off_axis_cost * |sin 2a|, a its heading (0 along a row or column, the most on a 45 degree
+    diagonal), and `turn_cost` adds that many metres per 90 degrees it turns from the edge its source
+    was reached by (`heading_cost`); the turn is known once the source is settled, so a cell's label
+    stays one number and the result is the cheapest path under this rule only where no cheaper way
+    into a cell would have turned less. Cells are archive indices (i, j); margin cells
     have indices below 0 or from nx on. Returns `dist` (nx + 2m, ny + 2m; path cost in metres, the
     path's length where no edge was slow) and `parent` (nx + 2m, ny + 2m, 2) indexed by
     (i + m, j + m), the margin m, and probe counts.
@@ -407,15 +422,29 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         ant stands 0.53 m from that cell's centre, on its corner, and from the centre the ways out
         of the U tie, one of them a step back into the U first."""
         src = start_xy if p.src == start else layout.cell_center(p.src)
-        return float(np.linalg.norm(layout.cell_center(p.dst) - src))
+        return heading_cost(p, float(np.linalg.norm(layout.cell_center(p.dst) - src)))
+
+    def heading_cost(p: Probe, c: float) -> float:
+        """`c` (m) charged for the edge's heading and its turn (`off_axis_cost`, `turn_cost`)."""
+        if off_axis_cost <= 0 and turn_cost <= 0:
+            return c
+        src = start_xy if p.src == start else layout.cell_center(p.src)
+        heading = layout.cell_center(p.dst) - src
+        c *= 1.0 + off_axis_cost * abs(np.sin(2.0 * np.arctan2(heading[1], heading[0])))
+        if turn_cost > 0 and p.src != start:
+            before = tuple(parent[at(p.src)])
+            came = layout.cell_center(p.src) - (start_xy if before == start else layout.cell_center(before))
+            cos = heading @ came / max(np.linalg.norm(heading) * np.linalg.norm(came), 1e-12)
+            c += turn_cost * np.arccos(np.clip(cos, -1.0, 1.0)) / (np.pi / 2)
+        return c
 
     def cost(p: Probe) -> float:
         """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow,
-        touched a wall, or went down on walks along it."""
+        turned off a row or column, touched a wall, or went down on walks along it."""
         c = weight(p)
         if edge_speed > 0:
             t = np.mean([n for n, ok in zip(p.trial_steps, p.trial_success) if ok]) * step_dt
-            c = max(c, edge_speed * float(t))
+            c = max(c, heading_cost(p, edge_speed * float(t)))
         if edge_penalty:
             c += edge_penalty.get((p.src, p.dst), 0.0)
         return c + contact_cost * float(np.mean(p.trial_contact)) if contact_cost > 0 else c
@@ -800,9 +829,11 @@ def main() -> None:
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
                                                       args.edge_speed, args.contact_cost,
-                                                      args.neighbour_radius) < 0:
+                                                      args.neighbour_radius, args.off_axis_cost,
+                                                      args.turn_cost) < 0:
         raise UserError("--probe-steps and --batch must be positive; --band, --trial-noise, --trial-shift, "
-                        "--edge-speed, --contact-cost and --neighbour-radius non-negative")
+                        "--edge-speed, --contact-cost, --neighbour-radius, --off-axis-cost and --turn-cost "
+                        "non-negative")
     if args.route_trials < 0 or args.runoff_routes < 0 or args.runoff_trials < 1:
         raise UserError(f"--route-trials and --runoff-routes must be 0 or more and --runoff-trials at least 1, got "
                         f"{args.route_trials}, {args.runoff_routes} and {args.runoff_trials}")
@@ -861,7 +892,7 @@ def main() -> None:
             try:
                 result = plan(layout, runner, start_states[s], mode=args.mode, band=args.band, margin=args.margin,
                               edge_speed=args.edge_speed, contact_cost=args.contact_cost, step_dt=runner.sims.dt,
-                              neighbours=neighbours,
+                              neighbours=neighbours, off_axis_cost=args.off_axis_cost, turn_cost=args.turn_cost,
                               journal_path=path, resume=args.resume, edge_penalty=penalty,
                               label=(f" {label}" if several else "") + (f" hazard round {r}" if r else ""))
             finally:

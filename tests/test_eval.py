@@ -385,3 +385,28 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
     assert "arrived in B only: 0 cells" in r.stdout and (tmp_path / "c.png").exists()
     r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "missing.npz"))
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
+
+
+def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg():
+    from bench.upset_places import STEP, upset_places
+    from envs.layout import layout_from_dict
+    layout = layout_from_dict({
+        "name": "open", "walls": [], "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [10, 10]},
+        "resolution": [10, 10], "episode_length": 100, "task_reward": {"kind": "forward_velocity"},
+        "reward_offset": 0.0})
+    plan = {"layout": layout.to_dict(), "cells": [
+        {"index": [5, 0], "reached": True, "path": [[0.5, 0.5], [5.5, 0.5]]},        # 5 m along the x axis
+        {"index": [4, 4], "reached": True, "path": [[0.5, 0.5], [4.5, 4.5]]}]}       # 5.66 m on the diagonal
+    ep = {"cells": np.array([[5, 0], [4, 4]]), "arrival": np.array([[10, 10], [-1, 30]]),
+          "fell": np.zeros((2, 2), bool), "flipped": np.array([[False, False], [True, True]]),
+          "final_xy": np.array([[[5.5, 0.5], [5.5, 0.5]], [[2.5, 2.5], [4.5, 4.5]]])}
+    res = upset_places(layout, plan, ep, turn_degrees=30.0)
+    assert res["upset_before_arrival"] == 1 and res["upset_after_arrival"] == 1    # the second flipped holding
+    axis, _, diagonal = res["tables"]["axis"]
+    assert axis["upsets"] == 0 and axis["km"] * 1000 == pytest.approx(2 * 5.0, abs=2 * STEP)
+    # the arrived walk's whole 5.66 m and the upset one's 2.83 m, to where it turned over
+    assert diagonal["upsets"] == 1 and diagonal["km"] * 1000 == pytest.approx(1.5 * np.hypot(4, 4), abs=2 * STEP)
+    assert res["tables"]["turn"][-1]["km"] == pytest.approx(res["km_walked"], abs=1e-9)     # no turns at all
+    np.testing.assert_allclose(res["points"], [[2.5, 2.5]], atol=STEP)
+    with pytest.raises(UserError, match="no route in the plan"):
+        upset_places(layout, {**plan, "cells": plan["cells"][:1]}, ep, turn_degrees=30.0)

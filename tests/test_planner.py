@@ -300,6 +300,31 @@ def test_edge_penalties_add_to_the_edges_cost():
     assert all(tuple(plain["parent"][2, j]) == (1, j - 1) for j in column)
 
 
+def test_off_axis_and_turn_costs_make_the_way_to_a_diagonal_cell_an_l():
+    """On an open floor the way to (4, 4) is the diagonal; with the diagonals charged and turns
+    priced it runs along a row and a column with one turn, and it costs what the rule says."""
+    layout = layout_from_dict({
+        "name": "open", "walls": [], "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [6, 6]},
+        "resolution": [6, 6], "episode_length": 100, "task_reward": {"kind": "forward_velocity"},
+        "reward_offset": 0.0})
+
+    def steps_taken(res, cell):
+        path = [np.asarray(c) for c in dp.tree_path(layout, res, cell)]
+        return [tuple(int(x) for x in b - a) for a, b in zip(path, path[1:])]
+
+    plain = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
+    assert set(steps_taken(plain, (4, 4))) == {(1, 1)}
+    assert plain["dist"][4, 4] == pytest.approx(4 * np.sqrt(2))
+    shaped = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False,
+                     off_axis_cost=1.0, turn_cost=0.5)
+    steps = steps_taken(shaped, (4, 4))
+    assert sorted(set(steps)) == [(0, 1), (1, 0)] and len(steps) == 8
+    assert sum(a != b for a, b in zip(steps, steps[1:])) == 1          # an L, not a staircase
+    assert shaped["dist"][4, 4] == pytest.approx(8 + 0.5)
+    assert shaped["dist"][1, 1] == pytest.approx(2 + 0.5)               # two sides and a turn beat 2 sqrt(2)
+    assert shaped["dist"][0, 5] == pytest.approx(5)                     # straight up: no charge at all
+
+
 def into_last_column(p):
     return p.dst[0] == 5
 

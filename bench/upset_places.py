@@ -1,0 +1,183 @@
+"""Where along its routes the ant is upset: falls and flips per km walked, by the place on the route.
+
+    python eval_corrected.py --plan P --out runs/e.json --episodes-out runs/e.npz
+    python bench/upset_places.py --plan P --episodes runs/e.npz --figure runs/upsets.png
+
+No simulation: it reads an evaluation's saved episodes and the plan its routes came from. Each route
+is the polyline from the layout's start through its waypoints. An episode walked it up to where it
+arrived (the whole route), or else up to the projection of its final xy on the route; an upset
+episode (fell, or ended on its back) that had not arrived was upset at that projection, since a
+fallen episode ends and a turned-over ant stays where it turned. Those metres and upsets are binned by
+the place on the route, two ways: the distance along the route to its nearest turn (a waypoint where
+the heading changes by at least `--turn-degrees`) and the clearance from the nearest wall. Upsets
+after arrival (holding the cell) are counted apart. Prints the tables; `--out` writes them as JSON,
+`--figure` draws the upset points on the layout over the routes.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import tyro
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.compare_episodes import load_episodes  # noqa: E402
+from envs import Layout, UserError, run_cli  # noqa: E402
+from envs.ground_truth import wall_clearance  # noqa: E402
+from envs.layout import layout_from_dict  # noqa: E402
+from eval_corrected import load_plan, routes_from_plan  # noqa: E402
+from policy import atomic_write  # noqa: E402
+
+STEP = 0.05  # m of route each sampled point stands for
+TURN_BINS = (0.0, 0.5, 1.0, 2.0, 4.0, np.inf)  # m along the route to the nearest turn
+CLEARANCE_BINS = (-np.inf, 0.5, 1.0, 1.5, 2.5, np.inf)  # m from the nearest wall surface
+# Degrees between a leg's heading and the nearest of the x and y axes (0: along an axis, 45: diagonal).
+# The ant's symmetries (envs/symmetry.py) map the axes onto each other, so a route's frame leaves it alone.
+AXIS_BINS = (0.0, 10.0, 35.0, 45.01)
+
+
+@dataclass
+class Args:
+    plan: str
+    """the plan whose routes were evaluated (`dijkstra_planner.py --out`)"""
+    episodes: str
+    """that evaluation's `eval_corrected.py --episodes-out` file"""
+    turn_degrees: float = 30.0
+    """a waypoint where the route's heading changes by at least this much is a turn"""
+    out: str | None = None
+    """JSON of the tables"""
+    figure: str | None = None
+    """PNG of the upset points on the layout"""
+
+
+def sample_route(start, waypoints: np.ndarray, turn_degrees: float):
+    """A route's polyline cut into STEP m pieces: their middles (n, 2), their distance along the route (n,), to
+    its nearest turn along the route (n,; inf without turns) and their leg's angle off the nearest axis
+    (n,; degrees, 0..45), and the turn points (t, 2)."""
+    poly = np.vstack([start, waypoints])
+    seg = np.diff(poly, axis=0)
+    length = np.linalg.norm(seg, axis=1)
+    keep = length > 1e-9
+    poly, seg, length = np.vstack([poly[:1], poly[1:][keep]]), seg[keep], length[keep]
+    cum = np.concatenate([[0.0], np.cumsum(length)])
+    heading = np.arctan2(seg[:, 1], seg[:, 0])
+    change = np.abs((np.diff(heading) + np.pi) % (2 * np.pi) - np.pi)
+    turns = np.flatnonzero(np.degrees(change) >= turn_degrees) + 1  # vertex indices into poly
+    s = np.arange(STEP / 2, max(cum[-1], STEP), STEP)      # the middles of STEP-long pieces of the route
+    pts = np.stack([np.interp(s, cum, poly[:, 0]), np.interp(s, cum, poly[:, 1])], axis=1)
+    to_turn = (np.abs(s[:, None] - cum[turns][None, :]).min(axis=1) if len(turns)
+               else np.full(len(s), np.inf))
+    off_axis = np.degrees(heading) % 90.0
+    off_axis = np.minimum(off_axis, 90.0 - off_axis)
+    leg = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
+    return pts, s, to_turn, off_axis[leg], poly[turns]
+
+
+def along(pts: np.ndarray, s: np.ndarray, xy: np.ndarray) -> float:
+    """Distance along the route (m) of its sampled point nearest to `xy` (2,)."""
+    return float(s[np.argmin(np.linalg.norm(pts - xy, axis=1))])
+
+
+def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_degrees: float) -> dict:
+    routes = {r.cell: r for r in routes_from_plan(plan)}
+    cells = [tuple(c) for c in ep["cells"].tolist()]
+    missing = [c for c in cells if c not in routes]
+    if missing:
+        raise UserError(f"{len(missing)} evaluated cells (first {missing[0]}) have no route in the plan: "
+                        "give the plan the evaluation was run on")
+    upset = ep["fell"] | ep["flipped"]
+    arrived = ep["arrival"] >= 0
+    edges = {"turn": TURN_BINS, "clearance": CLEARANCE_BINS, "axis": AXIS_BINS}
+    exposure = {name: np.zeros(len(e) - 1) for name, e in edges.items()}
+    upsets = {k: np.zeros_like(v) for k, v in exposure.items()}
+    points, turn_points, held_upsets, route_metres = [], [], 0, 0.0
+    for i, cell in enumerate(cells):
+        pts, s, to_turn, off_axis, turns = sample_route(np.asarray(layout.start), routes[cell].waypoints,
+                                                        turn_degrees)
+        turn_points.append(turns)
+        bins = {name: np.digitize(v, edges[name][1:-1]) for name, v in
+                (("turn", to_turn), ("clearance", wall_clearance(layout, pts)), ("axis", off_axis))}
+        for k in range(ep["arrival"].shape[1]):
+            if arrived[i, k]:
+                reach = s[-1]
+                held_upsets += int(upset[i, k])
+            else:
+                reach = along(pts, s, ep["final_xy"][i, k])
+            walked = s <= reach
+            route_metres += walked.sum() * STEP
+            for name, b in bins.items():
+                exposure[name] += np.bincount(b[walked], minlength=len(exposure[name])) * STEP
+            if upset[i, k] and not arrived[i, k]:
+                j = min(np.searchsorted(s, reach), len(s) - 1)
+                for name, b in bins.items():
+                    upsets[name][b[j]] += 1
+                points.append(pts[j])
+    tables = {}
+    for name, e in edges.items():
+        rows = []
+        for b in range(len(e) - 1):
+            km = exposure[name][b] / 1000.0
+            rows.append({"from": float(e[b]), "to": float(e[b + 1]), "km": km,
+                         "upsets": int(upsets[name][b]), "per_km": upsets[name][b] / km if km > 0 else None})
+        tables[name] = rows
+    return {"episodes": int(upset.size), "upset_before_arrival": len(points), "upset_after_arrival": held_upsets,
+            "km_walked": route_metres / 1000.0, "turn_degrees": turn_degrees, "tables": tables,
+            "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
+
+
+def print_tables(res: dict) -> None:
+    print(f"{res['episodes']} episodes, {res['km_walked']:.1f} km of route walked before arrival; "
+          f"upset before arriving: {res['upset_before_arrival']} "
+          f"({res['upset_before_arrival'] / res['km_walked']:.2f} per km), after: {res['upset_after_arrival']}")
+    heads = {"turn": f"along the route to the nearest turn (>= {res['turn_degrees']:g} deg), m",
+             "clearance": "clearance from the nearest wall, m",
+             "axis": "the leg's heading off the nearest axis, deg"}
+    for name, rows in res["tables"].items():
+        print(f"\n| {heads[name]} | km walked | upsets | per km |\n|---|---|---|---|")
+        for r in rows:
+            per = "-" if r["per_km"] is None else f"{r['per_km']:.2f}"
+            print(f"| {r['from']:g} to {r['to']:g} | {r['km']:.1f} | {r['upsets']} | {per} |")
+
+
+def plot_upsets(layout: Layout, res: dict, path: Path, title: str) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from dijkstra_planner import draw_layout
+    fig, ax = plt.subplots(figsize=(7, 7))
+    draw_layout(ax, layout)
+    t = res["turn_points"]
+    ax.scatter(t[:, 0], t[:, 1], s=4, c="tab:blue", alpha=0.15, lw=0, label="the routes' turns")
+    p = res["points"]
+    ax.scatter(p[:, 0], p[:, 1], s=9, c="tab:red", alpha=0.6, lw=0, label="upset before arriving")
+    ax.set_title(title, fontsize=9)
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
+    plt.close(fig)
+
+
+def main() -> None:
+    args = tyro.cli(Args)
+    plan = load_plan(args.plan)
+    layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
+    res = upset_places(layout, plan, load_episodes(args.episodes), args.turn_degrees)
+    print_tables(res)
+    if args.out:
+        out = {k: v for k, v in res.items() if k not in ("points", "turn_points")}
+        out.update(plan=args.plan, episodes=args.episodes)
+        atomic_write(Path(args.out), lambda tmp: Path(tmp).write_text(json.dumps(out, indent=1)))
+        print(f"wrote {args.out}")
+    if args.figure:
+        plot_upsets(layout, res, Path(args.figure), f"{layout.name}: where the ant was upset ({args.episodes})")
+        print(f"wrote {args.figure}")
+
+
+if __name__ == "__main__":
+    run_cli(main)
