@@ -272,6 +272,10 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
      "--corner-tolerances must be"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--hazard-rounds", "1", "--hazard-walks", "0"],
      "--hazard-walks at least 1"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--turn-cost", "-1"],
+     "--turn-cost non-negative"),
+    (lambda d: ["bench/upset_places.py", "--plan", str(d / "plan.json"), "--episodes", str(d / "missing.npz")],
+     "is not an eval_corrected.py --episodes-out file"),
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan
