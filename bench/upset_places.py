@@ -8,9 +8,10 @@ is the polyline from the layout's start through its waypoints. An episode walked
 arrived (the whole route), or else up to the projection of its final xy on the route; an upset
 episode (fell, or ended on its back) that had not arrived was upset at that projection, since a
 fallen episode ends and a turned-over ant stays where it turned. Those metres and upsets are binned by
-the place on the route, two ways: the distance along the route to its nearest turn (a waypoint where
-the heading changes by at least `--turn-degrees`) and the clearance from the nearest wall. Upsets
-after arrival (holding the cell) are counted apart. Prints the tables; `--out` writes them as JSON,
+the place on the route, four ways: the distance along the route to its nearest turn (a waypoint
+where the heading changes by at least `--turn-degrees`), the clearance from the nearest wall, the
+leg's heading off the nearest axis, and the distance from the start; `--min-clearance` keeps only
+what happened away from the walls. Upsets after arrival (holding the cell) are counted apart. Prints the tables; `--out` writes them as JSON,
 `--figure` draws the upset points on the layout over the routes.
 """
 from __future__ import annotations
@@ -39,6 +40,7 @@ CLEARANCE_BINS = (-np.inf, 0.5, 1.0, 1.5, 2.5, np.inf)  # m from the nearest wal
 # Degrees between a leg's heading and the nearest of the x and y axes (0: along an axis, 45: diagonal).
 # The ant's symmetries (envs/symmetry.py) map the axes onto each other, so a route's frame leaves it alone.
 AXIS_BINS = (0.0, 10.0, 35.0, 45.01)
+ALONG_BINS = (0.0, 5.0, 15.0, 30.0, np.inf)  # m from the start along the route
 
 
 @dataclass
@@ -49,6 +51,9 @@ class Args:
     """that evaluation's `eval_corrected.py --episodes-out` file"""
     turn_degrees: float = 30.0
     """a waypoint where the route's heading changes by at least this much is a turn"""
+    min_clearance: float = -np.inf
+    """count only the metres, and the upsets, at least this far (m) from every wall: the tables away
+    from the walls"""
     out: str | None = None
     """JSON of the tables"""
     figure: str | None = None
@@ -83,7 +88,8 @@ def along(pts: np.ndarray, s: np.ndarray, xy: np.ndarray) -> float:
     return float(s[np.argmin(np.linalg.norm(pts - xy, axis=1))])
 
 
-def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_degrees: float) -> dict:
+def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_degrees: float,
+                 min_clearance: float = -np.inf) -> dict:
     routes = {r.cell: r for r in routes_from_plan(plan)}
     cells = [tuple(c) for c in ep["cells"].tolist()]
     missing = [c for c in cells if c not in routes]
@@ -92,7 +98,7 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
                         "give the plan the evaluation was run on")
     upset = ep["fell"] | ep["flipped"]
     arrived = ep["arrival"] >= 0
-    edges = {"turn": TURN_BINS, "clearance": CLEARANCE_BINS, "axis": AXIS_BINS}
+    edges = {"turn": TURN_BINS, "clearance": CLEARANCE_BINS, "axis": AXIS_BINS, "along": ALONG_BINS}
     exposure = {name: np.zeros(len(e) - 1) for name, e in edges.items()}
     upsets = {k: np.zeros_like(v) for k, v in exposure.items()}
     points, turn_points, held_upsets, route_metres = [], [], 0, 0.0
@@ -100,20 +106,22 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
         pts, s, to_turn, off_axis, turns = sample_route(np.asarray(layout.start), routes[cell].waypoints,
                                                         turn_degrees)
         turn_points.append(turns)
+        clearance = wall_clearance(layout, pts)
+        counted = clearance >= min_clearance
         bins = {name: np.digitize(v, edges[name][1:-1]) for name, v in
-                (("turn", to_turn), ("clearance", wall_clearance(layout, pts)), ("axis", off_axis))}
+                (("turn", to_turn), ("clearance", clearance), ("axis", off_axis), ("along", s))}
         for k in range(ep["arrival"].shape[1]):
             if arrived[i, k]:
                 reach = s[-1]
                 held_upsets += int(upset[i, k])
             else:
                 reach = along(pts, s, ep["final_xy"][i, k])
-            walked = s <= reach
+            walked = (s <= reach) & counted
             route_metres += walked.sum() * STEP
             for name, b in bins.items():
                 exposure[name] += np.bincount(b[walked], minlength=len(exposure[name])) * STEP
-            if upset[i, k] and not arrived[i, k]:
-                j = min(np.searchsorted(s, reach), len(s) - 1)
+            j = min(np.searchsorted(s, reach), len(s) - 1)
+            if upset[i, k] and not arrived[i, k] and counted[j]:
                 for name, b in bins.items():
                     upsets[name][b[j]] += 1
                 points.append(pts[j])
@@ -126,17 +134,20 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
                          "upsets": int(upsets[name][b]), "per_km": upsets[name][b] / km if km > 0 else None})
         tables[name] = rows
     return {"episodes": int(upset.size), "upset_before_arrival": len(points), "upset_after_arrival": held_upsets,
-            "km_walked": route_metres / 1000.0, "turn_degrees": turn_degrees, "tables": tables,
+            "km_walked": route_metres / 1000.0, "turn_degrees": turn_degrees,
+            "min_clearance": None if np.isinf(min_clearance) else min_clearance, "tables": tables,
             "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
 
 
 def print_tables(res: dict) -> None:
-    print(f"{res['episodes']} episodes, {res['km_walked']:.1f} km of route walked before arrival; "
+    where = "" if res["min_clearance"] is None else f" at least {res['min_clearance']:g} m from the walls"
+    print(f"{res['episodes']} episodes, {res['km_walked']:.1f} km of route walked before arrival{where}; "
           f"upset before arriving: {res['upset_before_arrival']} "
           f"({res['upset_before_arrival'] / res['km_walked']:.2f} per km), after: {res['upset_after_arrival']}")
     heads = {"turn": f"along the route to the nearest turn (>= {res['turn_degrees']:g} deg), m",
              "clearance": "clearance from the nearest wall, m",
-             "axis": "the leg's heading off the nearest axis, deg"}
+             "axis": "the leg's heading off the nearest axis, deg",
+             "along": "along the route from the start, m"}
     for name, rows in res["tables"].items():
         print(f"\n| {heads[name]} | km walked | upsets | per km |\n|---|---|---|---|")
         for r in rows:
@@ -167,7 +178,7 @@ def main() -> None:
     args = tyro.cli(Args)
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
-    res = upset_places(layout, plan, load_episodes(args.episodes), args.turn_degrees)
+    res = upset_places(layout, plan, load_episodes(args.episodes), args.turn_degrees, args.min_clearance)
     print_tables(res)
     if args.out:
         out = {k: v for k, v in res.items() if k not in ("points", "turn_points")}

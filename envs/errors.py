@@ -1,6 +1,7 @@
 """User-facing errors: one line that names the problem, never a traceback."""
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -60,3 +61,7 @@ def run_cli(main: Callable[[], object]) -> None:
     except UserError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
+    except BrokenPipeError:
+        # the reader of stdout went away (`| head`): stop quietly, as a shell tool does
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        sys.exit(141)
