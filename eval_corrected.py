@@ -501,9 +501,7 @@ def write_table(metrics_json: dict, path: Path) -> None:
             notes.append(f"- {env}, {method}: {m['num_evals']} evaluations per cell ({m['aggregate']}), "
                          f"{m['evaluated_cells']} cells evaluated, episode length {m['episode_length']}, "
                          f"{source}, {m['wall_time_s']:.0f} s"
-                         + (f" (all {m['resumed_episodes']:,} episodes read back from a journal)"
-                            if m.get("resumed_episodes", 0) >= m["num_evals"] * m["evaluated_cells"] else
-                            f" ({m['resumed_episodes']:,} episodes read back from a journal)"
+                         + (f" ({m['resumed_episodes']:,} episodes read back from a journal)"
                             if m.get("resumed_episodes") else "") + "."
                          + (f" Reached in at least half of their episodes: {m['arrived_cells']} cells, DEM over "
                             f"them {m['dem_arrived_cells']:.2f}." if m.get("dem_arrived_cells") is not None else ""))

@@ -44,6 +44,10 @@ class Args:
     hazard_rounds: int = 0
     """dijkstra_planner --hazard-rounds: walk every route of a maze's plan once and make it again
     with the edges where walks went down priced up (0: the planner's default, off)"""
+    off_axis_cost: float = 0.0
+    """dijkstra_planner --off-axis-cost (0: the planner's default, off)"""
+    turn_cost: float = 0.0
+    """dijkstra_planner --turn-cost (0: the planner's default, off)"""
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
     figures: str = "results"
@@ -73,6 +77,9 @@ def main() -> None:
         p = work / f"{d['name']}.json"
         p.write_text(json.dumps(d, indent=1))
         mazes.append((d["name"], p))
+    planner_flags = [*(["--hazard-rounds", str(args.hazard_rounds)] if args.hazard_rounds else []),
+                     *(["--off-axis-cost", f"{args.off_axis_cost:g}"] if args.off_axis_cost else []),
+                     *(["--turn-cost", f"{args.turn_cost:g}"] if args.turn_cost else [])]
     rows = {}
     for name, env in mazes:
         layout = load_layout(str(env))
@@ -81,7 +88,7 @@ def main() -> None:
         sh("dijkstra_planner.py", "--ckpt", args.ckpt, "--env", env, "--out", plan,
            "--journal", work / f"plan_{name}.journal.jsonl",
            *([] if args.contact_cost is None else ["--contact-cost", str(args.contact_cost)]),
-           *(["--hazard-rounds", str(args.hazard_rounds)] if args.hazard_rounds else []))
+           *planner_flags)
         plan_time = time.time() - t0
         (ROOT / args.figures).mkdir(parents=True, exist_ok=True)
         (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
@@ -99,7 +106,8 @@ def main() -> None:
                       "coverage_of_reachable_slim": row["coverage_of_reachable_slim"],
                       "dem": row["dem"], "planning_time_s": plan_time, "probes": p["probes"],
                       "episode_length": layout.episode_length, "num_evals": args.num_evals,
-                      "hazard_rounds": args.hazard_rounds, "flip_rate": row["flip_rate"],
+                      "hazard_rounds": args.hazard_rounds, "off_axis_cost": args.off_axis_cost,
+                      "turn_cost": args.turn_cost, "flip_rate": row["flip_rate"],
                       "reset_noise": row["reset_noise"],
                       "eval_time_s": row["wall_time_s"]}
         print(name, rows[name], flush=True)
@@ -108,7 +116,7 @@ def main() -> None:
     lines = ["# Generalization: new mazes by re-planning only", "",
              f"Policy `{args.ckpt}` (trained on `{read_policy_meta(ROOT / args.ckpt)['env']}`); "
              f"`python bench/generalization.py{' --shared-noise' if args.shared_noise else ''}"
-             f"{f' --hazard-rounds {args.hazard_rounds}' if args.hazard_rounds else ''}`. "
+             f"{''.join(' ' + f for f in planner_flags)}`. "
              f"Corrected coverage over {args.num_evals} evaluations per cell"
              f"{', evaluation k with the same reset noise for every cell' if args.shared_noise else ', each with its own reset noise'}. Reachable cells are judged from "
              f"the geometry for the ant's measured radius, {ANT_BODY_RADIUS} m with its legs "

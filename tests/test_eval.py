@@ -414,3 +414,24 @@ def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg
     np.testing.assert_allclose(res["points"], [[2.5, 2.5]], atol=STEP)
     with pytest.raises(UserError, match="no route in the plan"):
         upset_places(layout, {**plan, "cells": plan["cells"][:1]}, ep, turn_degrees=30.0)
+
+
+
+def test_upset_places_cli_prints_its_tables_and_stops_quietly_on_a_closed_pipe(tmp_path):
+    layout = load_layout("ant_trap")
+    cell = (20, 16)
+    path = [list(layout.start), layout.cell_center(cell).tolist()]
+    (tmp_path / "plan.json").write_text(json.dumps({"env": "ant_trap", "ckpt": "p", "layout": layout.to_dict(), "cells": [
+        {"index": list(cell), "reached": True, "path": path}]}))
+    ec.save_episodes(tmp_path / "e.npz", [cell], layout.cell_center(cell)[None], {
+        "objective": np.zeros((1, 2)), "final_xy": np.array([[path[1], [5.0, 0.5]]]), "fell": np.array([[False, True]]),
+        "flipped": np.zeros((1, 2), bool), "arrival": np.array([[100, -1]])})
+    cmd = [sys.executable, "bench/upset_places.py", "--plan", str(tmp_path / "plan.json"), "--episodes",
+           str(tmp_path / "e.npz"), "--figure", str(tmp_path / "u.png")]
+    r = _cli(*cmd[1:])
+    assert r.returncode == 0, r.stderr
+    assert "upset before arriving: 1" in r.stdout and (tmp_path / "u.png").exists()
+    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p.stdout.close()                    # the reader is gone before the first line (`| head -0`)
+    err = p.stderr.read()
+    assert p.wait(timeout=120) == 141 and "Traceback" not in err
