@@ -90,6 +90,10 @@ def along(pts: np.ndarray, s: np.ndarray, xy: np.ndarray) -> float:
 
 def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_degrees: float,
                  min_clearance: float = -np.inf) -> dict:
+    """Upsets and metres walked per bin (module docstring) over an evaluation's episodes `ep`
+    (`load_episodes`: cells (n, 2), arrival / fell / flipped (n, k), final_xy (n, k, 2)) of `plan`'s
+    routes. Returns the counts, `tables` {binning: rows of from, to, km, upsets, per_km}, and the
+    upset points (u, 2) and the routes' turn points (t, 2) in metres."""
     routes = {r.cell: r for r in routes_from_plan(plan)}
     cells = [tuple(c) for c in ep["cells"].tolist()]
     missing = [c for c in cells if c not in routes]
@@ -143,7 +147,8 @@ def print_tables(res: dict) -> None:
     where = "" if res["min_clearance"] is None else f" at least {res['min_clearance']:g} m from the walls"
     print(f"{res['episodes']} episodes, {res['km_walked']:.1f} km of route walked before arrival{where}; "
           f"upset before arriving: {res['upset_before_arrival']} "
-          f"({res['upset_before_arrival'] / res['km_walked']:.2f} per km), after: {res['upset_after_arrival']}")
+          f"({res['upset_before_arrival'] / max(res['km_walked'], 1e-9):.2f} per km), "
+          f"after: {res['upset_after_arrival']}")
     heads = {"turn": f"along the route to the nearest turn (>= {res['turn_degrees']:g} deg), m",
              "clearance": "clearance from the nearest wall, m",
              "axis": "the leg's heading off the nearest axis, deg",
