@@ -11,7 +11,9 @@ fallen episode ends and a turned-over ant stays where it turned. Those metres an
 the place on the route, four ways: the distance along the route to its nearest turn (a waypoint
 where the heading changes by at least `--turn-degrees`), the clearance from the nearest wall, the
 leg's heading off the nearest axis, and the distance from the start; `--min-clearance` keeps only
-what happened away from the walls. Upsets after arrival (holding the cell) are counted apart. Prints the tables; `--out` writes them as JSON,
+what happened away from the walls. Upsets after arrival (holding the cell) are counted apart, and
+the arrived episodes give the median arrival step and speed along the route (its length over the
+time to arrive). Prints the tables; `--out` writes them as JSON,
 `--figure` draws the upset points on the layout over the routes.
 """
 from __future__ import annotations
@@ -35,6 +37,7 @@ from eval_corrected import load_plan, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 STEP = 0.05  # m of route each sampled point stands for
+STEP_S = 0.05  # s per env step (envs/model.py: FRAME_SKIP physics steps of 0.01 s)
 TURN_BINS = (0.0, 0.5, 1.0, 2.0, 4.0, np.inf)  # m along the route to the nearest turn
 CLEARANCE_BINS = (-np.inf, 0.5, 1.0, 1.5, 2.5, np.inf)  # m from the nearest wall surface
 # Degrees between a leg's heading and the nearest of the x and y axes (0: along an axis, 45: diagonal).
@@ -93,7 +96,8 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
     """Upsets and metres walked per bin (module docstring) over an evaluation's episodes `ep`
     (`load_episodes`: cells (n, 2), arrival / fell / flipped (n, k), final_xy (n, k, 2)) of `plan`'s
     routes. Returns the counts, `tables` {binning: rows of from, to, km, upsets, per_km}, and the
-    upset points (u, 2) and the routes' turn points (t, 2) in metres."""
+    upset points (u, 2) and the routes' turn points (t, 2) in metres; over the arrived episodes, the
+    median arrival step and the median of route length / time to arrive (m/s)."""
     routes = {r.cell: r for r in routes_from_plan(plan)}
     cells = [tuple(c) for c in ep["cells"].tolist()]
     missing = [c for c in cells if c not in routes]
@@ -105,7 +109,7 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
     edges = {"turn": TURN_BINS, "clearance": CLEARANCE_BINS, "axis": AXIS_BINS, "along": ALONG_BINS}
     exposure = {name: np.zeros(len(e) - 1) for name, e in edges.items()}
     upsets = {k: np.zeros_like(v) for k, v in exposure.items()}
-    points, turn_points, held_upsets, route_metres = [], [], 0, 0.0
+    points, turn_points, held_upsets, route_metres, speeds, arrival_steps = [], [], 0, 0.0, [], []
     for i, cell in enumerate(cells):
         pts, s, to_turn, off_axis, turns = sample_route(np.asarray(layout.start), routes[cell].waypoints,
                                                         turn_degrees)
@@ -118,6 +122,8 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
             if arrived[i, k]:
                 reach = s[-1]
                 held_upsets += int(upset[i, k])
+                arrival_steps.append(int(ep["arrival"][i, k]))
+                speeds.append(len(s) * STEP / max(ep["arrival"][i, k] * STEP_S, STEP_S))
             else:
                 reach = along(pts, s, ep["final_xy"][i, k])
             walked = (s <= reach) & counted
@@ -139,6 +145,8 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
         tables[name] = rows
     return {"episodes": int(upset.size), "upset_before_arrival": len(points), "upset_after_arrival": held_upsets,
             "km_walked": route_metres / 1000.0, "turn_degrees": turn_degrees,
+            "arrival_step_median": float(np.median(arrival_steps)) if arrival_steps else None,
+            "route_speed_median": float(np.median(speeds)) if speeds else None,
             "min_clearance": None if np.isinf(min_clearance) else min_clearance, "tables": tables,
             "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
 
@@ -149,6 +157,9 @@ def print_tables(res: dict) -> None:
           f"upset before arriving: {res['upset_before_arrival']} "
           f"({res['upset_before_arrival'] / max(res['km_walked'], 1e-9):.2f} per km), "
           f"after: {res['upset_after_arrival']}")
+    if res["arrival_step_median"] is not None:
+        print(f"arrived episodes: median arrival step {res['arrival_step_median']:.0f}, median speed along the "
+              f"route (its length over the time to arrive) {res['route_speed_median']:.2f} m/s")
     heads = {"turn": f"along the route to the nearest turn (>= {res['turn_degrees']:g} deg), m",
              "clearance": "clearance from the nearest wall, m",
              "axis": "the leg's heading off the nearest axis, deg",

@@ -412,6 +412,8 @@ def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg
     assert diagonal["upsets"] == 1 and diagonal["km"] * 1000 == pytest.approx(1.5 * np.hypot(4, 4), abs=2 * STEP)
     assert res["tables"]["turn"][-1]["km"] == pytest.approx(res["km_walked"], abs=1e-9)     # no turns at all
     np.testing.assert_allclose(res["points"], [[2.5, 2.5]], atol=STEP)
+    assert res["arrival_step_median"] == 10                 # of the arrival steps 10, 10 and 30
+    assert res["route_speed_median"] == pytest.approx(5.0 / (10 * 0.05), abs=2 * STEP)
     with pytest.raises(UserError, match="no route in the plan"):
         upset_places(layout, {**plan, "cells": plan["cells"][:1]}, ep, turn_degrees=30.0)
 
