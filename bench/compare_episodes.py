@@ -9,7 +9,8 @@ episode that fell or ended on its back. Over the cells both evaluated: the cells
 not the other, split by the side of the start's row they lie on (on AntTrap the two ways out of the
 U), with how the losing side's episodes ended; and the cells whose descriptor error (mean distance
 from the final xy to the cell's centre, m) moved most. `--figure` draws the cells won and lost on the
-layout. Arrival was judged by each evaluation with its own success radius.
+layout. Arrival was judged by each evaluation with its own success radius. With `--plans` (the two
+plans evaluated) it also compares the routes of the cells arrived in one only.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
-from eval_corrected import arrived_units, descriptor_errors  # noqa: E402
+from eval_corrected import arrived_units, descriptor_errors, load_plan, route_legs, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 KEYS = ("cells", "objective", "final_xy", "fell", "flipped", "arrival")
@@ -40,6 +41,9 @@ class Args:
     """how many of the cells whose descriptor error moved most to list"""
     figure: str | None = None
     """PNG of the cells arrived in one evaluation only"""
+    plans: tuple[str, str] | None = None
+    """the plans A and B were evaluated on: for the cells arrived in one only, their routes' mean length
+    in each, and in how many the frame or the route differs"""
 
 
 def load_episodes(path: str) -> dict[str, np.ndarray]:
@@ -60,8 +64,24 @@ def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int],
     cells = [tuple(c) for c in ep["cells"].tolist()]
     arrived, dem = arrived_units(ep["arrival"]), descriptor_errors(layout, cells, ep["final_xy"])
     upset = (ep["fell"] | ep["flipped"]).mean(axis=1)
-    return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u])}
+    # never arrived counts as the whole episode
+    steps = np.where(ep["arrival"] >= 0, ep["arrival"], layout.episode_length).mean(axis=1)
+    return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u]), "steps": float(steps[u])}
             for u, c in enumerate(cells)}
+
+
+def compare_routes(plans: tuple[str, str], cells: list, layout: Layout) -> str:
+    """For `cells`, the two plans' mean route length (m) and how many routes differ, in frame or waypoints."""
+    routes = [{r.cell: r for r in routes_from_plan(load_plan(p))} for p in plans]
+    missing = [c for c in cells if c not in routes[0] or c not in routes[1]]
+    if missing:
+        raise UserError(f"cell {missing[0]} has no route in one of --plans: give the plans the evaluations ran on")
+    length = [np.mean([route_legs(layout.start, r[c].waypoints).sum() for c in cells]) for r in routes]
+    frame = sum(routes[0][c].frame != routes[1][c].frame for c in cells)
+    same = sum(routes[0][c].waypoints.shape == routes[1][c].waypoints.shape
+               and np.allclose(routes[0][c].waypoints, routes[1][c].waypoints) for c in cells)
+    return (f"routes A {length[0]:.2f} m, B {length[1]:.2f} m on average; {frame} walked in another frame, "
+            f"{len(cells) - same} on other waypoints")
 
 
 def main() -> None:
@@ -80,6 +100,10 @@ def main() -> None:
         upset = np.mean([lose[c]["upset"] for c in cells]) if cells else 0.0
         print(f"arrived in {name} only: {len(cells)} cells ({below} below the start's row, {len(cells) - below} "
               f"at or above); there the other's episodes were upset in {100 * upset:.1f}% of them")
+        if cells:
+            steps = [np.mean([x[c]["steps"] for c in cells]) for x in (a, b)]
+            print(f"  mean arrival step there (never: {layout.episode_length}): A {steps[0]:.0f}, B {steps[1]:.0f}"
+                  + (f"; {compare_routes(args.plans, cells, layout)}" if args.plans else ""))
     moved = sorted(common, key=lambda c: abs(b[c]["dem"] - a[c]["dem"]), reverse=True)[:args.top]
     print("cells whose descriptor error moved most (A -> B, m): " + ", ".join(
         f"{tuple(np.round(layout.cell_center(c), 2).tolist())} {a[c]['dem']:.2f} -> {b[c]['dem']:.2f}" for c in moved))

@@ -387,6 +387,16 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
     below = sum(c[1] < start_row for c in cells[1:])
     assert f"arrived in A only: 2 cells ({below} below" in r.stdout and "upset in 50.0%" in r.stdout
     assert "arrived in B only: 0 cells" in r.stdout and (tmp_path / "c.png").exists()
+    assert "mean arrival step there (never: 250): A 40, B 250" in r.stdout   # the two cells only A arrived at
+    for name, frame in (("a", "r0"), ("b", "r90")):      # B walks the same straight routes in another frame
+        (tmp_path / f"{name}.json").write_text(json.dumps({"env": "ant_trap", "ckpt": "p", "layout": layout.to_dict(),
+            "cells": [{"index": list(c), "reached": True, "frame": frame,
+                       "path": [list(layout.start), layout.cell_center(c).tolist()]} for c in cells]}))
+    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
+             "--plans", str(tmp_path / "a.json"), str(tmp_path / "b.json"))
+    length = np.mean([np.linalg.norm(targets[u] - layout.start) for u in (1, 2)])
+    assert r.returncode == 0, r.stderr
+    assert f"routes A {length:.2f} m, B {length:.2f} m on average; 2 walked in another frame, 0 on other" in r.stdout
     r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "missing.npz"))
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
 
