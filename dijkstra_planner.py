@@ -416,24 +416,25 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
 
     start_xy = np.asarray(layout.start, dtype=float)
 
+    def leaving(c) -> np.ndarray:
+        """Where an edge out of cell `c` is measured from (m): its centre, or for the start cell the start
+        itself, where its probes begin: on AntTrap the ant stands 0.53 m from that cell's centre, on its
+        corner, and from the centre the ways out of the U tie, one of them a step back into the U first."""
+        return start_xy if c == start else layout.cell_center(c)
+
     def weight(p: Probe) -> float:
-        """The edge's length (m): a lower bound of its cost, known before the probe runs. Edges out
-        of the start cell are measured from the start itself, where their probes begin: on AntTrap the
-        ant stands 0.53 m from that cell's centre, on its corner, and from the centre the ways out
-        of the U tie, one of them a step back into the U first."""
-        src = start_xy if p.src == start else layout.cell_center(p.src)
-        return heading_cost(p, float(np.linalg.norm(layout.cell_center(p.dst) - src)))
+        """The edge's length (m), charged for its heading (`heading_cost`): a lower bound of its cost,
+        known before the probe runs."""
+        return heading_cost(p, float(np.linalg.norm(layout.cell_center(p.dst) - leaving(p.src))))
 
     def heading_cost(p: Probe, c: float) -> float:
         """`c` (m) charged for the edge's heading and its turn (`off_axis_cost`, `turn_cost`)."""
         if off_axis_cost <= 0 and turn_cost <= 0:
             return c
-        src = start_xy if p.src == start else layout.cell_center(p.src)
-        heading = layout.cell_center(p.dst) - src
+        heading = layout.cell_center(p.dst) - leaving(p.src)
         c *= 1.0 + off_axis_cost * abs(np.sin(2.0 * np.arctan2(heading[1], heading[0])))
         if turn_cost > 0 and p.src != start:
-            before = tuple(parent[at(p.src)])
-            came = layout.cell_center(p.src) - (start_xy if before == start else layout.cell_center(before))
+            came = layout.cell_center(p.src) - leaving(tuple(parent[at(p.src)]))
             cos = heading @ came / max(np.linalg.norm(heading) * np.linalg.norm(came), 1e-12)
             c += turn_cost * np.arccos(np.clip(cos, -1.0, 1.0)) / (np.pi / 2)
         return c

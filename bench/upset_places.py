@@ -33,7 +33,7 @@ from bench.compare_episodes import load_episodes  # noqa: E402
 from envs import Layout, UserError, run_cli  # noqa: E402
 from envs.ground_truth import wall_clearance  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import load_plan, routes_from_plan  # noqa: E402
+from eval_corrected import load_plan, route_legs, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
 STEP = 0.05  # m of route each sampled point stands for
@@ -114,6 +114,7 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
         pts, s, to_turn, off_axis, turns = sample_route(np.asarray(layout.start), routes[cell].waypoints,
                                                         turn_degrees)
         turn_points.append(turns)
+        length = float(route_legs(layout.start, routes[cell].waypoints).sum())
         clearance = wall_clearance(layout, pts)
         counted = clearance >= min_clearance
         bins = {name: np.digitize(v, edges[name][1:-1]) for name, v in
@@ -123,7 +124,7 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
                 reach = s[-1]
                 held_upsets += int(upset[i, k])
                 arrival_steps.append(int(ep["arrival"][i, k]))
-                speeds.append(len(s) * STEP / max(ep["arrival"][i, k] * STEP_S, STEP_S))
+                speeds.append(length / max(ep["arrival"][i, k] * STEP_S, STEP_S))
             else:
                 reach = along(pts, s, ep["final_xy"][i, k])
             walked = (s <= reach) & counted
