@@ -66,7 +66,7 @@ import base64
 import heapq
 import json
 import time
-from collections import deque
+from collections import Counter, deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -79,6 +79,7 @@ from tqdm import tqdm
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.routes import CORNER_TOLERANCE, corner_tolerances, segment_projection
 from envs.symmetry import frame_names, in_frame
+from envs.turns import load_turn_table, safest_frame
 from policy import atomic_write, load_policy
 
 WALK_STATS = ("in_cell", "arrival", "error", "upset", "walks")     # what `walk_frame_routes` measures per route
@@ -146,6 +147,13 @@ class Args:
     costs least on average). The policy reads world-frame inputs, so it walks some headings faster
     than others, and each frame turns those fast headings elsewhere (bench/symmetry_speed.py).
     "all" lifts AntTrap (`make reproduce` uses it there) and costs AntMaze (README, "The planner")"""
+    frame_risk: str | None = None
+    """a table of the policy's upsets per turn and per km by heading (`bench/turn_stability.py --out`):
+    walk every route through the frame in which its turns and legs risk the fewest upsets by the table
+    (`envs.turns.safest_frame`), in the hazard walks, the route trials and the plan. The probes stay
+    in --frames: a frame changes how the ant walks an edge, not whether the edge is walkable. The
+    policy turns over three times as often turning right from heading E as from heading N on the open
+    floor (BENCHMARKS.md, "Which turns"). None: the planning frame's"""
     route_trials: int = 0
     """with several frames: walk every cell's route, in each frame whose plan reached the cell, this
     many times from the start by the evaluator's rule (`eval_corrected.evaluate_routes`, reset noise
@@ -625,6 +633,14 @@ def merge_frame_plans(plans: dict[str, list[dict]]) -> tuple[list[dict], dict]:
     return merged, summary
 
 
+def with_safest_frames(layout: Layout, cells: list[dict], table: dict) -> list[dict]:
+    """The cells with each reached one's `frame` the one its route, as the evaluator walks it from the
+    layout's start, risks the fewest upsets in by `table` (`envs.turns.load_turn_table`, `safest_frame`)."""
+    from eval_corrected import route_waypoints
+    return [dict(c, frame=safest_frame(np.vstack([layout.start, route_waypoints(c["path"])]), table))
+            if c["reached"] else c for c in cells]
+
+
 def with_corner_tolerances(plans: dict[str, list[dict]], tolerances: list[float]) -> dict[str, list[dict]]:
     """The plans with each cell's `corner_tolerance` (m): unchanged for the default alone; every
     cell set to it for one other; for several, a copy of every plan per tolerance, `<label>~ct<t>`,
@@ -853,6 +869,7 @@ def main() -> None:
     if args.route_trials and len(frames) * args.start_seeds * len(tolerances) < 2:
         raise UserError("--route-trials chooses among several plans' routes: give two frames or more (--frames all), "
                         "--start-seeds 2 or more, or two --corner-tolerances")
+    risk_table = load_turn_table(args.frame_risk) if args.frame_risk else None
     agent, _ = load_policy(args.ckpt)
     if args.success_radius <= 0:
         raise UserError("--success-radius must be positive")
@@ -900,6 +917,8 @@ def main() -> None:
                 runner.close()
             plans[label] = [dict(c, frame=name, **({"start_seed": s} if args.start_seeds > 1 else {}))
                             for c in plan_to_json(layout, result)]
+            if risk_table is not None:
+                plans[label] = with_safest_frames(layout, plans[label], risk_table)
             probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
             reached = [c for c in plans[label] if c["reached"]]
             if r == args.hazard_rounds or not reached:
@@ -947,7 +966,9 @@ def main() -> None:
            "probes": probes, "env_steps": env_steps, "wall_time_s": wall,
            "reached_cells": n_reached, "success_radius": success_radius, "frames": frame_summary,
            **({"route_trials": route_trials} if route_trials else {}),
-           **({"hazard": hazard} if args.hazard_rounds else {}), "args": asdict(args)}
+           **({"hazard": hazard} if args.hazard_rounds else {}),
+           **({"walked_frames": dict(Counter(c["frame"] for c in cells if c["reached"]))} if risk_table else {}),
+           "args": asdict(args)}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(doc)))
     png = out.with_suffix(".png")
     plot_plan(layout, cells, png, f"{layout.name}: {n_reached}/{len(cells)} cells reached "

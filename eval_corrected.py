@@ -74,6 +74,9 @@ PASS_RADIUS = 0.5
 # Within this distance (m) of the final cell's centre the route controller acts with the mean action
 # (`route_actions="sample"`): sampled actions while holding a cell would jitter the final xy.
 HOLD_RADIUS = 2.0
+# m (`RouteController`, stall_steps): an ant that keeps within this distance of one point is standing still;
+# a walking ant covers it in 3-4 steps.
+STALL_RADIUS = 0.25
 
 
 @dataclass
@@ -109,6 +112,11 @@ class Args:
     """actions while following a route: the policy's samples until within --hold-radius of the
     final cell, then its mean ("sample"), or its mean throughout ("mean")"""
     hold_radius: float = HOLD_RADIUS
+    stall_steps: int = 0
+    """with --route-actions mean: an ant that has stayed within STALL_RADIUS (m) of one point for this
+    many steps (0.05 s each), short of --hold-radius of its final cell, acts with the policy's samples
+    until it leaves that point; the mean action has fixed points where an ant stands in the open, 1-2 m
+    short of its goal (`RouteController`). 0: off"""
     shared_noise: bool = False
     """environment k starts with the same reset noise for every cell (common random numbers; the
     protocol of the tables before session 6). Default: every (cell, environment) its own noise:
@@ -136,14 +144,18 @@ class RouteController:
     RNG, so an episode does not depend on its batch) until the final cell is the goal and within
     `hold_radius` m, and with the mean action from there on; "mean" uses the mean throughout. The
     mean action alone has fixed points: an ant that comes to rest in the open, 1-2 m short of its
-    look-ahead goal, and stands there for the rest of the episode (README, "Corrected metrics")."""
+    look-ahead goal, and stands there for the rest of the episode (README, "Corrected metrics").
+    With `stall_steps`, "mean" acts with samples only where an ant has stood within STALL_RADIUS m of
+    one point for that many steps, short of `hold_radius` of its final cell, until it leaves it."""
 
     def __init__(self, agent, routes: list[Route], pass_radius: float, lookahead: float,
-                 route_actions: str = "mean", hold_radius: float = HOLD_RADIUS):
+                 route_actions: str = "mean", hold_radius: float = HOLD_RADIUS, stall_steps: int = 0):
         if route_actions not in ("mean", "sample"):
             raise UserError(f"route actions must be 'mean' or 'sample', got '{route_actions}'")
+        if stall_steps < 0:
+            raise UserError(f"--stall-steps must be 0 (off) or more, got {stall_steps}")
         self.agent, self.routes, self.pass_radius, self.lookahead = agent, routes, pass_radius, lookahead
-        self.route_actions, self.hold_radius = route_actions, hold_radius
+        self.route_actions, self.hold_radius, self.stall_steps = route_actions, hold_radius, int(stall_steps)
 
     def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
         kmax = max(len(self.routes[u].waypoints) for u in units)
@@ -153,9 +165,14 @@ class RouteController:
         self.wp_i = np.zeros(len(units), dtype=int)
         self.frame = np.array([self.routes[u].frame for u in units])
         self.tolerance = np.array([self.routes[u].corner_tolerance for u in units])
+        self.anchor = sims.xy(np.arange(len(units)))       # where each ant last stood still, and since when
+        self.still = np.zeros(len(units), dtype=int)
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         xy = sims.xy(a)
+        moved = np.linalg.norm(xy - self.anchor[a], axis=1) > STALL_RADIUS
+        self.anchor[a[moved]], self.still[a[moved]] = xy[moved], 0
+        self.still[a[~moved]] += 1
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy,
                                             self.pass_radius, self.lookahead, self.tolerance[a])
         sims.set_goal(self.goal_points(a, xy, goal_i), a)
@@ -168,10 +185,16 @@ class RouteController:
         """Standard-normal noise (n, 8) for the actions of envs `a` (a zero row: the mean action), or
         None for the mean action throughout; `obs` (n, d) are their observations, `goal_i` (n,) the
         waypoints they are handed."""
-        if self.route_actions == "mean":
+        holding = (goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)
+        if self.route_actions == "sample":
+            noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
+            noise[holding] = 0.0
+            return noise
+        stalled = ~holding & (self.still[a] >= self.stall_steps) if self.stall_steps else np.zeros(len(a), dtype=bool)
+        if not stalled.any():
             return None
-        noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
-        noise[(goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)] = 0.0
+        noise = np.zeros((len(a), ACT_DIM))
+        noise[stalled] = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a[stalled].tolist()])
         return noise
 
     def goal_points(self, a: np.ndarray, xy: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
@@ -181,7 +204,8 @@ class RouteController:
     def journal_key(self) -> list:
         """What decides the actions: the policy's weights, the routes and the following rule."""
         return [self.agent.state_dict(), [(r.cell, r.waypoints, r.frame, r.corner_tolerance) for r in self.routes],
-                self.pass_radius, self.lookahead, self.route_actions, self.hold_radius]
+                self.pass_radius, self.lookahead, self.route_actions, self.hold_radius,
+                *([self.stall_steps] if self.stall_steps else [])]   # journals written before the option still resume
 
 
 def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
@@ -553,12 +577,12 @@ def plan_units(args: Args):
         routes = [replace(r, corner_tolerance=args.corner_tolerance) for r in routes]
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(p.agent, routes, args.pass_radius, args.lookahead, args.route_actions,
-                                 args.hold_radius)
+                                 args.hold_radius, args.stall_steps)
     tolerances = Counter(f"{r.corner_tolerance:g}" for r in routes)
     return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
             {"plan": args.plan, "ckpt": p.ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
              "corner_tolerance": dict(sorted(tolerances.items())), "route_actions": args.route_actions,
-             "hold_radius": args.hold_radius}, walked_routes(p.plan))
+             "hold_radius": args.hold_radius, "stall_steps": args.stall_steps}, walked_routes(p.plan))
 
 
 def walked_routes(plan: dict) -> np.ndarray | None:

@@ -13,7 +13,7 @@ where the heading changes by at least `--turn-degrees`), the clearance from the 
 leg's heading off the nearest axis, and the distance from the start; `--min-clearance` keeps only
 what happened away from the walls. Upsets after arrival (holding the cell) are counted apart, and
 the arrived episodes give the median arrival step and speed along the route (its length over the
-time to arrive). Prints the tables; `--out` writes them as JSON,
+time to arrive). First it splits the DEM by how the episodes ended (`dem_parts`). Prints the tables; `--out` writes them as JSON,
 `--figure` draws the upset points on the layout over the routes.
 """
 from __future__ import annotations
@@ -152,8 +152,34 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
             "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
 
 
+STOOD_SHORT = 1.0  # m: an upright ant that never arrived and ended farther than this stood still on its way
+
+
+def dem_parts(ep: dict[str, np.ndarray]) -> list[dict]:
+    """The DEM split by how the episodes ended: per kind, its share of the episodes, their mean final
+    error (m) and its part of the DEM (the kinds' parts add up to the DEM; every cell has as many
+    episodes). The kinds: upset (fell or on its back at the end) before arriving, upset after
+    arriving, upright and never arrived beyond STOOD_SHORT m of the cell's centre (stood still on its
+    way: the mean action's fixed points) or within it, and arrived."""
+    if "targets" not in ep:
+        raise UserError("the episodes file has no targets: write it again with eval_corrected.py --episodes-out")
+    err = np.linalg.norm(ep["final_xy"] - ep["targets"][:, None, :], axis=2)
+    arrived, upset = ep["arrival"] >= 0, ep["fell"] | ep["flipped"]
+    kinds = {"upset before arriving": upset & ~arrived, "upset after arriving": upset & arrived,
+             f"upright, never arrived, over {STOOD_SHORT:g} m off": ~upset & ~arrived & (err > STOOD_SHORT),
+             f"upright, never arrived, within {STOOD_SHORT:g} m": ~upset & ~arrived & (err <= STOOD_SHORT),
+             "arrived, upright": ~upset & arrived}
+    return [{"kind": name, "share": float(m.mean()), "mean_error": float(err[m].mean()) if m.any() else None,
+             "dem_part": float(err[m].sum() / err.size)} for name, m in kinds.items()]
+
+
 def print_tables(res: dict) -> None:
     where = "" if res["min_clearance"] is None else f" at least {res['min_clearance']:g} m from the walls"
+    print("| how the episode ended | share of episodes | mean final error | part of the DEM |\n|---|---|---|---|")
+    for r in res["dem_parts"]:
+        err = "-" if r["mean_error"] is None else f"{r['mean_error']:.2f} m"
+        print(f"| {r['kind']} | {100 * r['share']:.2f}% | {err} | {r['dem_part']:.3f} |")
+    print(f"| all | 100% | | {sum(r['dem_part'] for r in res['dem_parts']):.3f} |\n")
     print(f"{res['episodes']} episodes, {res['km_walked']:.1f} km of route walked before arrival{where}; "
           f"upset before arriving: {res['upset_before_arrival']} "
           f"({res['upset_before_arrival'] / max(res['km_walked'], 1e-9):.2f} per km), "
@@ -195,7 +221,9 @@ def main() -> None:
     args = tyro.cli(Args)
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
-    res = upset_places(layout, plan, load_episodes(args.episodes), args.turn_degrees, args.min_clearance)
+    ep = load_episodes(args.episodes)
+    res = upset_places(layout, plan, ep, args.turn_degrees, args.min_clearance)
+    res["dem_parts"] = dem_parts(ep)
     print_tables(res)
     if args.out:
         out = {k: v for k, v in res.items() if k not in ("points", "turn_points")}

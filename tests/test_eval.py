@@ -2,6 +2,7 @@
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +126,31 @@ def test_sampled_route_actions_are_seeded_and_mean_when_holding():
     np.testing.assert_allclose(res["objective"][1], mean["objective"][1], rtol=1e-6)  # holding its cell: the mean
     with pytest.raises(UserError, match="route actions must be 'mean' or 'sample'"):
         ec.RouteController(agent, routes, 0.5, 2.0, "noisy")
+
+
+def test_a_stalled_ant_acts_with_samples_until_it_moves_but_not_while_holding_its_cell():
+    layout = replace(load_layout("ant_open"), episode_length=30)
+    noisy_steps = {}
+
+    class Standing(Agent):       # stands still (zero actions); counts the steps each env was handed noise
+        def act(self, obs, deterministic=True, noise=None):
+            if noise is not None:
+                for row in np.flatnonzero(np.abs(noise).sum(1) > 0):
+                    key = "far" if np.linalg.norm(obs[row, :2]) > 3 else "near"
+                    noisy_steps[key] = noisy_steps.get(key, 0) + 1
+            return np.zeros((len(obs), 8))
+
+    routes = [ec.Route((9, 0), np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0]])),    # its goal 2 m, then 6 m away
+              ec.Route((0, 0), np.array([[1.0, 0.0]]))]                          # within the hold radius
+    agent = Standing()
+    for steps, expect in ((0, {}), (5, {"far": 30 - 4})):
+        noisy_steps.clear()
+        ctl = ec.RouteController(agent, routes, ec.PASS_RADIUS, 6.0, "mean", ec.HOLD_RADIUS, steps)
+        ec.evaluate_units(ctl, layout, np.array([r.waypoints[-1] for r in routes]), 1, success_radius=0.3,
+                          progress=False)
+        assert noisy_steps == expect      # from the 5th step standing within STALL_RADIUS of the start
+    with pytest.raises(UserError, match="--stall-steps must be 0"):
+        ec.RouteController(agent, routes, 0.5, 2.0, "mean", stall_steps=-1)
 
 
 def test_table_lists_ours_beside_paper(tmp_path):
@@ -274,6 +300,8 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
      "--hazard-walks at least 1"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--turn-cost", "-1"],
      "--turn-cost non-negative"),
+    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frame-risk", str(d / "none.json")],
+     "turn table"),
     (lambda d: ["bench/upset_places.py", "--plan", str(d / "plan.json"), "--episodes", str(d / "missing.npz")],
      "is not an eval_corrected.py --episodes-out file"),
 ])
@@ -427,6 +455,37 @@ def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg
     with pytest.raises(UserError, match="no route in the plan"):
         upset_places(layout, {**plan, "cells": plan["cells"][:1]}, ep, turn_degrees=30.0)
 
+
+
+def test_turn_stability_charges_an_upset_to_the_turn_beside_it_or_else_to_its_leg():
+    from bench.turn_stability import staircase, tally
+    wps = staircase(0, 1, leg=4.0, legs=2, spacing=1.0)           # east 4 m, then left: north 4 m
+    np.testing.assert_allclose(wps[[0, 3, 4, -1]], [[1, 0], [4, 0], [4, 1], [4, 4]])
+    passes, turn_upsets, metres, leg_upsets = np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(4), np.zeros(4)
+    # arrived; turned over 0.5 m past the corner (the turn's); turned over 0.5 m out (the east leg's)
+    tally(np.zeros(2), wps, np.array([True, False, False]), np.array([False, True, True]),
+          np.array([[4.0, 4.0], [4.0, 0.5], [0.5, 0.0]]), 1.0, passes, turn_upsets, metres, leg_upsets)
+    assert passes[0, 0] == 2 and passes.sum() == 2 and turn_upsets[0, 0] == 1 and turn_upsets.sum() == 1
+    assert leg_upsets.tolist() == [1, 0, 0, 0]
+    # outside the turn's window: 3 m east in two walks, 0.5 m in the third, 3 m north in the arrived one
+    np.testing.assert_allclose(metres, [6.5, 3.0, 0, 0], atol=1e-9)
+
+
+def test_dem_parts_split_the_dem_by_how_the_episodes_ended():
+    from bench.upset_places import dem_parts
+    ep = {"targets": np.array([[0.0, 0.0], [10.0, 0.0]]), "arrival": np.array([[5, -1, -1], [-1, 7, -1]]),
+          "fell": np.array([[False, False, False], [True, False, False]]),
+          "flipped": np.array([[False, False, False], [False, True, False]]),
+          "final_xy": np.array([[[0.1, 0.0], [3.0, 0.0], [0.5, 0.0]], [[4.0, 0.0], [10.0, 2.0], [7.0, 0.0]]])}
+    parts = {p["kind"]: p for p in dem_parts(ep)}
+    # errors: 0.1 arrived; 3.0 and 3.0 stood still short (over 1 m); 0.5 short within 1 m; 6.0 fell; 2.0 flipped after arriving
+    assert parts["upset before arriving"]["dem_part"] == pytest.approx(6.0 / 6)
+    assert parts["upset after arriving"]["mean_error"] == pytest.approx(2.0)
+    assert parts["upright, never arrived, over 1 m off"]["share"] == pytest.approx(2 / 6)
+    assert parts["upright, never arrived, over 1 m off"]["dem_part"] == pytest.approx(6.0 / 6)
+    assert parts["upright, never arrived, within 1 m"]["mean_error"] == pytest.approx(0.5)
+    assert parts["arrived, upright"]["share"] == pytest.approx(1 / 6)
+    assert sum(p["dem_part"] for p in parts.values()) == pytest.approx(np.mean([0.1, 3.0, 0.5, 6.0, 2.0, 3.0]))
 
 
 def test_upset_places_cli_prints_its_tables_and_stops_quietly_on_a_closed_pipe(tmp_path):

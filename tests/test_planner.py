@@ -449,6 +449,24 @@ def test_frames_merge_keeps_each_cells_cheapest_route():
     assert not nowhere[0]["reached"] and nowhere[0]["frame"] is None
 
 
+def test_frame_risk_walks_each_route_through_the_frame_its_turns_risk_least_in():
+    layout = layout_from_dict({
+        "name": "open", "walls": [], "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [6, 6]},
+        "resolution": [6, 6], "episode_length": 100, "task_reward": {"kind": "forward_velocity"}, "reward_offset": 0.0})
+    per_turn = np.ones((4, 2))
+    per_turn[3, 0] = 0.0                           # the policy turns safely only left from heading S
+    table = {"per_turn": per_turn, "per_km": np.zeros(4), "turn_window": 1.0}
+    east_then_north = [[0.5, 0.5], [1.5, 0.5], [2.5, 0.5], [2.5, 1.5], [2.5, 2.5]]   # a left turn from E
+    north_then_east = [[0.5, 0.5], [0.5, 1.5], [0.5, 2.5], [1.5, 2.5], [2.5, 2.5]]   # a right turn from N
+    cells = [{"index": [2, 2], "reached": True, "path": east_then_north, "frame": "r0"},
+             {"index": [2, 2], "reached": True, "path": north_then_east, "frame": "r0"},
+             {"index": [5, 5], "reached": False, "path": [], "frame": "r0"}]
+    out = dp.with_safest_frames(layout, cells, table)
+    # r270 shows E as S and keeps left; the mirror mr0 shows N as S and makes the right turn a left
+    assert [c["frame"] for c in out] == ["r270", "mr0", "r0"]
+    assert out[0]["path"] == east_then_north and cells[0]["frame"] == "r0"      # a copy, the route kept
+
+
 def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
     # the second plan is frame r90 from another start (`--start-seeds`): its label is not its frame
     plans = {"r0": frame_cells([1.0, 1.0, 1.0, 1.0, None], "r0"), "r90@seed1": frame_cells([2.0, 2.0, 2.0, 2.0, 2.0], "r90")}

@@ -1,6 +1,8 @@
 """The ant's symmetries (envs/symmetry.py) map trajectories onto trajectories."""
 from __future__ import annotations
 
+import json
+
 import mujoco
 import numpy as np
 import pytest
@@ -106,3 +108,60 @@ def test_frame_names_expand_all_anywhere_and_keep_each_frame_once():
     assert frame_names(["mr90", "r0", "mr90"]) == ["mr90", "r0"]
     with pytest.raises(UserError, match="unknown frame 'r45'"):
         frame_names(["r0", "r45"])
+
+
+def test_a_routes_turns_are_found_by_heading_and_side():
+    from envs.turns import route_turns
+    # east 2 m, north 1 m (a left turn from E), east 1 m (a right turn from N), with a zero-length leg
+    poly = np.array([[0, 0], [1, 0], [2, 0], [2, 0], [2, 1], [3, 1]], dtype=float)
+    r = route_turns(poly)
+    np.testing.assert_allclose(r["at"], [2.0, 3.0])
+    assert r["heading"].tolist() == [0, 1] and r["side"].tolist() == [0, 1]
+    assert r["leg_heading"].tolist() == [0, 0, 1, 0]
+    np.testing.assert_allclose(r["leg_length"].sum(), 4.0)
+    assert len(route_turns(np.array([[0, 0], [1, 1], [2, 1]], dtype=float))["at"]) == 0   # a 45-degree cut
+
+
+@pytest.mark.parametrize("frame", FRAMES, ids=lambda f: f.name)
+def test_a_frame_walks_each_heading_as_the_policy_walks_the_heading_its_observation_shows(frame):
+    from envs.turns import seen_heading
+    for h in range(4):
+        goal_ahead = np.zeros((1, 29))
+        goal_ahead[0, :2] = [np.cos(np.pi / 2 * h), np.sin(np.pi / 2 * h)]
+        seen = frame.obs(goal_ahead)[0, :2]        # the goal offset the policy is handed
+        assert int(np.round(np.arctan2(seen[1], seen[0]) / (np.pi / 2))) % 4 == seen_heading(frame, h)
+
+
+def test_route_risk_reads_the_policys_rates_at_the_headings_and_sides_a_frame_shows_it():
+    from envs.turns import route_risk, safest_frame
+    per_turn = np.arange(8, dtype=float).reshape(4, 2) / 100     # [heading, side]: E l, E r, N l, N r, ...
+    per_km = np.array([1.0, 2.0, 3.0, 4.0])
+    poly = np.array([[0, 0], [4, 0], [4, 4]], dtype=float)     # east 4 m, then left, north 4 m
+    straight = 2 * (4 - 2 * 1.0) / 1000                          # each leg less the turn's 1 m window on both
+    assert route_risk(poly, per_turn, per_km, FRAMES[0], 1.0) == pytest.approx(0.00 + straight / 2 * (1 + 2))
+    # r90 shows E as N and N as W; mr0 keeps E, shows N as S and the left turn as a right one
+    assert route_risk(poly, per_turn, per_km, frame_named("r90"), 1.0) == pytest.approx(0.02 + straight / 2 * (2 + 3))
+    assert route_risk(poly, per_turn, per_km, frame_named("mr0"), 1.0) == pytest.approx(0.01 + straight / 2 * (1 + 4))
+    # with E and N cheap everywhere, the safest frame is the one that turns left from E: r0 (first among equals)
+    assert safest_frame(poly, {"per_turn": per_turn, "per_km": np.zeros(4), "turn_window": 1.0}) == "r0"
+    # make the policy's left turn from S its only safe turn: only r270 shows E as S and keeps the left turn left
+    risky = np.ones((4, 2))
+    risky[3, 0] = 0.0
+    assert safest_frame(poly, {"per_turn": risky, "per_km": np.zeros(4), "turn_window": 1.0}) == "r270"
+
+
+def test_a_turn_table_that_is_not_one_is_one_line(tmp_path):
+    from envs import UserError
+    from envs.turns import load_turn_table
+    with pytest.raises(UserError, match="not found"):
+        load_turn_table(str(tmp_path / "none.json"))
+    (tmp_path / "t.json").write_text('{"turns": {}}')
+    with pytest.raises(UserError, match="is not a bench/turn_stability.py table"):
+        load_turn_table(str(tmp_path / "t.json"))
+    rows = {"turns": {f"{h} {s}": {"per_turn": 0.01} for h in "ENWS" for s in ("left", "right")},
+            "legs": {h: {"per_km": 1.0} for h in "ENWS"}, "turn_window": 1.0}
+    (tmp_path / "r90.json").write_text(json.dumps({**rows, "frame": "r90"}))
+    with pytest.raises(UserError, match="measure the policy as it is"):
+        load_turn_table(str(tmp_path / "r90.json"))
+    (tmp_path / "r0.json").write_text(json.dumps({**rows, "frame": "r0"}))
+    assert load_turn_table(str(tmp_path / "r0.json"))["per_turn"].shape == (4, 2)
