@@ -151,9 +151,10 @@ class Args:
     """a table of the policy's upsets per turn and per km by heading (`bench/turn_stability.py --out`):
     walk every route through the frame in which its turns and legs risk the fewest upsets by the table
     (`envs.turns.safest_frame`), in the hazard walks, the route trials and the plan. The probes stay
-    in --frames: a frame changes how the ant walks an edge, not whether the edge is walkable. The
-    policy turns over three times as often turning right from heading E as from heading N on the open
-    floor (BENCHMARKS.md, "Which turns"). None: the planning frame's"""
+    in --frames: a frame changes how the ant walks an edge, not whether the edge is walkable. On the
+    open floor the shipped policy goes down four times as often turning right from heading E as from
+    heading N; on the maze its safest frames made the walks go down more often, not less (BENCHMARKS.md,
+    "Which turns, and standing still"). None: the planning frame's"""
     route_trials: int = 0
     """with several frames: walk every cell's route, in each frame whose plan reached the cell, this
     many times from the start by the evaluator's rule (`eval_corrected.evaluate_routes`, reset noise

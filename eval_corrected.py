@@ -527,6 +527,8 @@ def write_table(metrics_json: dict, path: Path) -> None:
                          f"{source}, {m['wall_time_s']:.0f} s"
                          + (f" ({m['resumed_episodes']:,} episodes read back from a journal)"
                             if m.get("resumed_episodes") else "") + "."
+                         + (f" An ant standing still on its way for {m['stall_steps']} steps acted with the policy's "
+                            "samples until it moved (`--stall-steps`)." if m.get("stall_steps") else "")
                          + (f" Reached in at least half of their episodes: {m['arrived_cells']} cells, DEM over "
                             f"them {m['dem_arrived_cells']:.2f}." if m.get("dem_arrived_cells") is not None else ""))
     text = ("# Corrected QD metrics\n\nQD-score = sum over filled cells of (objective + reward_offset x episode "

@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT))
 from envs import load_layout, run_cli  # noqa: E402
 from envs.symmetry import IDENTITY  # noqa: E402
 from eval_corrected import Route, evaluate_routes  # noqa: E402
-from envs.turns import HEADINGS, route_turns  # noqa: E402
+from envs.turns import HEADINGS, SIDES, route_turns  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
 
 STEP = 0.05  # m of route each sampled point stands for
@@ -109,6 +109,32 @@ def tally(start, waypoints: np.ndarray, arrived: np.ndarray, upset: np.ndarray, 
                 leg_upsets[heading[min(np.searchsorted(s, reach), len(s) - 1)]] += 1
 
 
+def turn_table(start, waypoints: list[np.ndarray], arrived: np.ndarray, upset: np.ndarray, final_xy: np.ndarray,
+               window: float) -> dict:
+    """`tally` over routes (each's waypoints (k, 2) from `start`) walked N times each (arrived, upset
+    (U, N), final_xy (U, N, 2)): {"turns": {"<heading> <side>": passes, upsets, per_turn}, "legs":
+    {"<heading>": km, upsets, per_km}}."""
+    passes, turn_upsets = np.zeros((4, 2)), np.zeros((4, 2))
+    metres, leg_upsets = np.zeros(4), np.zeros(4)
+    for u, w in enumerate(waypoints):
+        tally(start, w, arrived[u], upset[u], final_xy[u], window, passes, turn_upsets, metres, leg_upsets)
+    return {"turns": {f"{HEADINGS[h]} {side}": {"passes": int(passes[h, j]), "upsets": int(turn_upsets[h, j]),
+                                                 "per_turn": turn_upsets[h, j] / max(passes[h, j], 1)}
+                      for h in range(4) for j, side in enumerate(SIDES)},
+            "legs": {HEADINGS[h]: {"km": metres[h] / 1000, "upsets": int(leg_upsets[h]),
+                                   "per_km": leg_upsets[h] / max(metres[h] / 1000, 1e-9)} for h in range(4)}}
+
+
+def print_turn_table(table: dict, window: float) -> None:
+    print("| turning from | to the | passes | upsets | per 100 turns |\n|---|---|---|---|---|")
+    for name, t in table["turns"].items():
+        h, side = name.split()
+        print(f"| {h} | {side} | {t['passes']} | {t['upsets']} | {100 * t['per_turn']:.2f} |")
+    print(f"\n| heading, {window:g} m or more from a turn | km | upsets | per km |\n|---|---|---|---|")
+    for name, t in table["legs"].items():
+        print(f"| {name} | {t['km']:.1f} | {t['upsets']} | {t['per_km']:.2f} |")
+
+
 def main() -> None:
     args = tyro.cli(Args)
     torch.set_num_threads(1)
@@ -120,26 +146,12 @@ def main() -> None:
     layout = replace(load_layout("ant_open"), episode_length=steps)
     res = evaluate_routes(agent, layout, routes, args.evals, success_radius=0.3, seed=args.seed,
                           nthread=args.nthread)
-    passes, turn_upsets = np.zeros((4, 2)), np.zeros((4, 2))
-    metres, leg_upsets = np.zeros(4), np.zeros(4)
     upset = res["fell"] | res["flipped"]
-    for u, r in enumerate(routes):
-        tally(layout.start, r.waypoints, res["arrival"][u] >= 0, upset[u], res["final_xy"][u], args.turn_window,
-              passes, turn_upsets, metres, leg_upsets)
-    table = {"turns": {f"{HEADINGS[h]} {side}": {"passes": int(passes[h, j]), "upsets": int(turn_upsets[h, j]),
-                                                  "per_turn": turn_upsets[h, j] / max(passes[h, j], 1)}
-                       for h in range(4) for j, side in enumerate(("left", "right"))},
-             "legs": {HEADINGS[h]: {"km": metres[h] / 1000, "upsets": int(leg_upsets[h]),
-                                    "per_km": leg_upsets[h] / max(metres[h] / 1000, 1e-9)} for h in range(4)}}
+    table = turn_table(layout.start, [r.waypoints for r in routes], res["arrival"] >= 0, upset, res["final_xy"],
+                       args.turn_window)
     print(f"{upset.size} walks of {len(routes)} staircases ({args.legs} legs of {args.leg:g} m), frame {args.frame}: "
-          f"arrived {100 * (res['arrival'] >= 0).mean():.1f}%, upset {100 * upset.mean():.1f}%")
-    print("\n| turning from | to the | passes | upsets | per 100 turns |\n|---|---|---|---|---|")
-    for name, t in table["turns"].items():
-        h, side = name.split()
-        print(f"| {h} | {side} | {t['passes']} | {t['upsets']} | {100 * t['per_turn']:.2f} |")
-    print(f"\n| heading, {args.turn_window:g} m or more from a turn | km | upsets | per km |\n|---|---|---|---|")
-    for name, t in table["legs"].items():
-        print(f"| {name} | {t['km']:.1f} | {t['upsets']} | {t['per_km']:.2f} |")
+          f"arrived {100 * (res['arrival'] >= 0).mean():.1f}%, upset {100 * upset.mean():.1f}%\n")
+    print_turn_table(table, args.turn_window)
     if args.out:
         out = {"ckpt": args.ckpt, "frame": args.frame, "evals": args.evals, "leg": args.leg, "legs_per_route": args.legs,
                "spacing": args.spacing, "turn_window": args.turn_window, "walks": int(upset.size),

@@ -13,7 +13,9 @@ where the heading changes by at least `--turn-degrees`), the clearance from the 
 leg's heading off the nearest axis, and the distance from the start; `--min-clearance` keeps only
 what happened away from the walls. Upsets after arrival (holding the cell) are counted apart, and
 the arrived episodes give the median arrival step and speed along the route (its length over the
-time to arrive). First it splits the DEM by how the episodes ended (`dem_parts`). Prints the tables; `--out` writes them as JSON,
+time to arrive). First it splits the DEM by how the episodes ended (`dem_parts`); last come the
+upsets per turn by the heading turned from and the side turned to (`bench.turn_stability.turn_table`).
+Prints the tables; `--out` writes them as JSON,
 `--figure` draws the upset points on the layout over the routes.
 """
 from __future__ import annotations
@@ -30,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.compare_episodes import load_episodes  # noqa: E402
+from bench.turn_stability import print_turn_table, turn_table  # noqa: E402
 from envs import Layout, UserError, run_cli  # noqa: E402
 from envs.ground_truth import wall_clearance  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
@@ -44,6 +47,7 @@ CLEARANCE_BINS = (-np.inf, 0.5, 1.0, 1.5, 2.5, np.inf)  # m from the nearest wal
 # The ant's symmetries (envs/symmetry.py) map the axes onto each other, so a route's frame leaves it alone.
 AXIS_BINS = (0.0, 10.0, 35.0, 45.01)
 ALONG_BINS = (0.0, 5.0, 15.0, 30.0, np.inf)  # m from the start along the route
+TURN_WINDOW = 1.0  # m either side of a turn (of 60 degrees or more) whose upsets are the turn's, as in bench/turn_stability.py
 
 
 @dataclass
@@ -224,7 +228,13 @@ def main() -> None:
     ep = load_episodes(args.episodes)
     res = upset_places(layout, plan, ep, args.turn_degrees, args.min_clearance)
     res["dem_parts"] = dem_parts(ep)
+    routes = {r.cell: r for r in routes_from_plan(plan)}
+    res["turn_table"] = turn_table(layout.start, [routes[tuple(c)].waypoints for c in ep["cells"].tolist()],
+                                   ep["arrival"] >= 0, ep["fell"] | ep["flipped"], ep["final_xy"], TURN_WINDOW)
     print_tables(res)
+    print(f"\nby the heading turned from and the side turned to (a turn's upsets: within {TURN_WINDOW:g} m of it; "
+          "bench/turn_stability.py measures the same on the open floor)\n")
+    print_turn_table(res["turn_table"], TURN_WINDOW)
     if args.out:
         out = {k: v for k, v in res.items() if k not in ("points", "turn_points")}
         out.update(plan=args.plan, episodes=args.episodes)

@@ -158,11 +158,12 @@ def test_table_lists_ours_beside_paper(tmp_path):
            "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
     baseline = {**row, "coverage": 0.25, "archive": "a.safetensors", "train_env_steps": 10_000_000,
                 "train_wall_time_s": 600.0}
-    row.update(arrived_cells=7, dem_arrived_cells=0.125)
+    row.update(arrived_cells=7, dem_arrived_cells=0.125, stall_steps=40)
     ec.write_table({"ant_trap": {"MAP-Elites": baseline, ec.METHOD: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
     assert "Reached in at least half of their episodes: 7 cells, DEM over them 0.12." in text
-    assert text.count("Reached in at least half") == 1     # the baseline's row has no such keys
+    assert "standing still on its way for 40 steps" in text
+    assert text.count("Reached in at least half") == 1 and text.count("standing still") == 1   # not the baseline's
     ours = "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |"
     me = "| MAP-Elites (ours, MuJoCo) | 4.00 | 25.00% | 1000 | 0.30 | - | - | - | - |"
     assert ours in text and me in text and text.index(ours) < text.index(me)   # our method first
