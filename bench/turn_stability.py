@@ -9,13 +9,12 @@ with waypoints every `--spacing` m (the maze's cell), each walked `--evals` time
 rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, the policy's mean action) through
 the symmetry `--frame`. Each of the 8 turn types (heading E, N, W or S; turning left or right) is
 turned in 2 of the routes, 3-4 times each. An upset (a fall, or ending on the back) before arrival
-is placed at the projection of its final xy on the route, as in `bench/upset_places.py`: within
-`--turn-window` m of a turn it is that turn's, else the leg's. A turn counts as passed once the walk
-is `--turn-window` m past it; a leg's metres count outside the turn windows.
+is placed at the projection of its final xy on the route and counted as `bench/upset_places.py`
+counts a plan's (`tally`): within `--turn-window` m of a turn it is that turn's, else the leg's.
 
-A frame g walks heading h as the policy walks g(h) (`envs/symmetry.py`), so one frame's table gives
-every frame's by relabelling (`frame_table`), and the risk of a route in each frame follows from it
-(`route_risk`): this is how `dijkstra_planner.py --frame-risk` picks a route's frame.
+A frame g walks heading h as the policy walks g(h) (`envs.turns.seen_heading`), so the table of the
+policy as it is gives every frame's risk for a route (`envs.turns.route_risk`): this is how
+`dijkstra_planner.py --frame-risk` picks a route's frame.
 """
 from __future__ import annotations
 
@@ -32,12 +31,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from envs import load_layout, run_cli  # noqa: E402
+from bench.upset_places import print_turn_table, turn_table  # noqa: E402
 from envs.symmetry import IDENTITY  # noqa: E402
 from eval_corrected import Route, evaluate_routes  # noqa: E402
-from envs.turns import HEADINGS, SIDES, route_turns  # noqa: E402
 from policy import atomic_write, load_policy  # noqa: E402
-
-STEP = 0.05  # m of route each sampled point stands for
 
 
 @dataclass
@@ -62,7 +59,7 @@ class Args:
 
 def staircase(first: int, second: int, leg: float, legs: int, spacing: float) -> np.ndarray:
     """Waypoints (k, 2), m, from the origin: `legs` legs of `leg` m alternating between headings
-    `first` and `second` (indices into HEADINGS), one every `spacing` m."""
+    `first` and `second` (indices into `envs.turns.HEADINGS`), one every `spacing` m."""
     unit = {i: np.array([np.cos(np.pi / 2 * i), np.sin(np.pi / 2 * i)]) for i in range(4)}
     per_leg = max(int(round(leg / spacing)), 1)
     pts, at = [], np.zeros(2)
@@ -72,67 +69,6 @@ def staircase(first: int, second: int, leg: float, legs: int, spacing: float) ->
             at = at + step
             pts.append(at)
     return np.array(pts)
-
-
-def sample_polyline(poly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The middles (n, 2) of STEP m pieces of the polyline (k, 2) and their distance along it (n,)."""
-    cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(poly, axis=0), axis=1))])
-    s = np.arange(STEP / 2, max(cum[-1], STEP), STEP)
-    return np.stack([np.interp(s, cum, poly[:, 0]), np.interp(s, cum, poly[:, 1])], axis=1), s
-
-
-def tally(start, waypoints: np.ndarray, arrived: np.ndarray, upset: np.ndarray, final_xy: np.ndarray,
-          window: float, passes: np.ndarray, turn_upsets: np.ndarray, metres: np.ndarray,
-          leg_upsets: np.ndarray) -> None:
-    """Add one route's walks (arrived, upset (N,), final_xy (N, 2)) to the counts: passes and upsets
-    per turn type (4, 2: heading, left/right), metres and upsets per heading (4,)."""
-    poly = np.vstack([start, waypoints])
-    pts, s = sample_polyline(poly)
-    turns = route_turns(poly)
-    heading = turns["leg_heading"][np.clip(np.searchsorted(turns["leg_start"], s, side="right") - 1, 0,
-                                            len(turns["leg_heading"]) - 1)]
-    at = turns["at"]
-    near = np.abs(s[:, None] - at[None, :]).min(axis=1) <= window if len(at) else np.zeros(len(s), dtype=bool)
-    for k in range(len(arrived)):
-        reach = s[-1] if arrived[k] else float(s[np.argmin(np.linalg.norm(pts - final_xy[k], axis=1))])
-        walked = s <= reach
-        np.add.at(metres, heading[walked & ~near], STEP)
-        for t, (h, side) in enumerate(zip(turns["heading"], turns["side"])):
-            if reach >= at[t] + window:
-                passes[h, side] += 1
-        if upset[k] and not arrived[k]:
-            j = int(np.argmin(np.abs(at - reach))) if len(at) else -1
-            if j >= 0 and abs(at[j] - reach) <= window:
-                passes[turns["heading"][j], turns["side"][j]] += reach < at[j] + window
-                turn_upsets[turns["heading"][j], turns["side"][j]] += 1
-            else:
-                leg_upsets[heading[min(np.searchsorted(s, reach), len(s) - 1)]] += 1
-
-
-def turn_table(start, waypoints: list[np.ndarray], arrived: np.ndarray, upset: np.ndarray, final_xy: np.ndarray,
-               window: float) -> dict:
-    """`tally` over routes (each's waypoints (k, 2) from `start`) walked N times each (arrived, upset
-    (U, N), final_xy (U, N, 2)): {"turns": {"<heading> <side>": passes, upsets, per_turn}, "legs":
-    {"<heading>": km, upsets, per_km}}."""
-    passes, turn_upsets = np.zeros((4, 2)), np.zeros((4, 2))
-    metres, leg_upsets = np.zeros(4), np.zeros(4)
-    for u, w in enumerate(waypoints):
-        tally(start, w, arrived[u], upset[u], final_xy[u], window, passes, turn_upsets, metres, leg_upsets)
-    return {"turns": {f"{HEADINGS[h]} {side}": {"passes": int(passes[h, j]), "upsets": int(turn_upsets[h, j]),
-                                                 "per_turn": turn_upsets[h, j] / max(passes[h, j], 1)}
-                      for h in range(4) for j, side in enumerate(SIDES)},
-            "legs": {HEADINGS[h]: {"km": metres[h] / 1000, "upsets": int(leg_upsets[h]),
-                                   "per_km": leg_upsets[h] / max(metres[h] / 1000, 1e-9)} for h in range(4)}}
-
-
-def print_turn_table(table: dict, window: float) -> None:
-    print("| turning from | to the | passes | upsets | per 100 turns |\n|---|---|---|---|---|")
-    for name, t in table["turns"].items():
-        h, side = name.split()
-        print(f"| {h} | {side} | {t['passes']} | {t['upsets']} | {100 * t['per_turn']:.2f} |")
-    print(f"\n| heading, {window:g} m or more from a turn | km | upsets | per km |\n|---|---|---|---|")
-    for name, t in table["legs"].items():
-        print(f"| {name} | {t['km']:.1f} | {t['upsets']} | {t['per_km']:.2f} |")
 
 
 def main() -> None:

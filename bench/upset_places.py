@@ -14,7 +14,8 @@ leg's heading off the nearest axis, and the distance from the start; `--min-clea
 what happened away from the walls. Upsets after arrival (holding the cell) are counted apart, and
 the arrived episodes give the median arrival step and speed along the route (its length over the
 time to arrive). First it splits the DEM by how the episodes ended (`dem_parts`); last come the
-upsets per turn by the heading turned from and the side turned to (`bench.turn_stability.turn_table`).
+upsets per turn by the heading turned from and the side turned to (`turn_table`, which
+`bench/turn_stability.py` uses on the open floor).
 Prints the tables; `--out` writes them as JSON,
 `--figure` draws the upset points on the layout over the routes.
 """
@@ -32,10 +33,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.compare_episodes import load_episodes  # noqa: E402
-from bench.turn_stability import print_turn_table, turn_table  # noqa: E402
 from envs import Layout, UserError, run_cli  # noqa: E402
 from envs.ground_truth import wall_clearance  # noqa: E402
 from envs.layout import layout_from_dict  # noqa: E402
+from envs.turns import HEADINGS, SIDES, TURN_DEGREES, route_turns  # noqa: E402
 from eval_corrected import load_plan, route_legs, routes_from_plan  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -154,6 +155,62 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
             "route_speed_median": float(np.median(speeds)) if speeds else None,
             "min_clearance": None if np.isinf(min_clearance) else min_clearance, "tables": tables,
             "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
+
+
+def tally(start, waypoints: np.ndarray, arrived: np.ndarray, upset: np.ndarray, final_xy: np.ndarray,
+          window: float, passes: np.ndarray, turn_upsets: np.ndarray, metres: np.ndarray,
+          leg_upsets: np.ndarray) -> None:
+    """Add one route's walks (arrived, upset (N,), final_xy (N, 2)) to the counts: passes and upsets
+    per turn type (4, 2: heading, left/right), metres and upsets per heading (4,). An upset before
+    arrival within `window` m of a turn (`envs.turns.route_turns`) is the turn's, else its leg's; a
+    turn is passed once the walk is `window` m past it (or went down within its window); a leg's
+    metres count outside the windows."""
+    pts, s = sample_route(np.asarray(start), waypoints, TURN_DEGREES)[:2]
+    turns = route_turns(np.vstack([start, waypoints]))
+    heading = turns["leg_heading"][np.clip(np.searchsorted(turns["leg_start"], s, side="right") - 1, 0,
+                                            len(turns["leg_heading"]) - 1)]
+    at = turns["at"]
+    near = np.abs(s[:, None] - at[None, :]).min(axis=1) <= window if len(at) else np.zeros(len(s), dtype=bool)
+    for k in range(len(arrived)):
+        reach = s[-1] if arrived[k] else along(pts, s, final_xy[k])
+        walked = s <= reach
+        np.add.at(metres, heading[walked & ~near], STEP)
+        for t, (h, side) in enumerate(zip(turns["heading"], turns["side"])):
+            if reach >= at[t] + window:
+                passes[h, side] += 1
+        if upset[k] and not arrived[k]:
+            j = int(np.argmin(np.abs(at - reach))) if len(at) else -1
+            if j >= 0 and abs(at[j] - reach) <= window:
+                passes[turns["heading"][j], turns["side"][j]] += reach < at[j] + window
+                turn_upsets[turns["heading"][j], turns["side"][j]] += 1
+            else:
+                leg_upsets[heading[min(np.searchsorted(s, reach), len(s) - 1)]] += 1
+
+
+def turn_table(start, waypoints: list[np.ndarray], arrived: np.ndarray, upset: np.ndarray, final_xy: np.ndarray,
+               window: float) -> dict:
+    """`tally` over routes (each's waypoints (k, 2) from `start`) walked N times each (arrived, upset
+    (U, N), final_xy (U, N, 2)): {"turns": {"<heading> <side>": passes, upsets, per_turn}, "legs":
+    {"<heading>": km, upsets, per_km}}."""
+    passes, turn_upsets = np.zeros((4, 2)), np.zeros((4, 2))
+    metres, leg_upsets = np.zeros(4), np.zeros(4)
+    for u, w in enumerate(waypoints):
+        tally(start, w, arrived[u], upset[u], final_xy[u], window, passes, turn_upsets, metres, leg_upsets)
+    return {"turns": {f"{HEADINGS[h]} {side}": {"passes": int(passes[h, j]), "upsets": int(turn_upsets[h, j]),
+                                                 "per_turn": turn_upsets[h, j] / max(passes[h, j], 1)}
+                      for h in range(4) for j, side in enumerate(SIDES)},
+            "legs": {HEADINGS[h]: {"km": metres[h] / 1000, "upsets": int(leg_upsets[h]),
+                                   "per_km": leg_upsets[h] / max(metres[h] / 1000, 1e-9)} for h in range(4)}}
+
+
+def print_turn_table(table: dict, window: float) -> None:
+    print("| turning from | to the | passes | upsets | per 100 turns |\n|---|---|---|---|---|")
+    for name, t in table["turns"].items():
+        h, side = name.split()
+        print(f"| {h} | {side} | {t['passes']} | {t['upsets']} | {100 * t['per_turn']:.2f} |")
+    print(f"\n| heading, {window:g} m or more from a turn | km | upsets | per km |\n|---|---|---|---|")
+    for name, t in table["legs"].items():
+        print(f"| {name} | {t['km']:.1f} | {t['upsets']} | {t['per_km']:.2f} |")
 
 
 STOOD_SHORT = 1.0  # m: an upright ant that never arrived and ended farther than this stood still on its way

@@ -459,7 +459,8 @@ def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg
 
 
 def test_turn_stability_charges_an_upset_to_the_turn_beside_it_or_else_to_its_leg():
-    from bench.turn_stability import staircase, tally
+    from bench.turn_stability import staircase
+    from bench.upset_places import tally
     wps = staircase(0, 1, leg=4.0, legs=2, spacing=1.0)           # east 4 m, then left: north 4 m
     np.testing.assert_allclose(wps[[0, 3, 4, -1]], [[1, 0], [4, 0], [4, 1], [4, 4]])
     passes, turn_upsets, metres, leg_upsets = np.zeros((4, 2)), np.zeros((4, 2)), np.zeros(4), np.zeros(4)
