@@ -6,8 +6,9 @@
 `--routes` routes drawn at random (seed 0, `eval_corrected.sample_routes`), `--evals` evaluations
 each with the evaluator's rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, then the
 final cell held to the end of the episode), once per `--route-actions` mode and `--lookaheads`
-value and `--corner-tolerances` value (every route followed with that tolerance; default: each
-route's own, as in the evaluator). Per policy and variant, the fraction of episodes that came within 0.3 m of the final cell
+value, `--corner-tolerances` value (every route followed with that tolerance; default: each
+route's own, as in the evaluator) and `--frames` entry (every route walked through that symmetry, or
+with "safest" each through its safest by a `bench/turn_stability.py` table; default: each route's own). Per policy and variant, the fraction of episodes that came within 0.3 m of the final cell
 (`arrived`), ended within 0.5 m of it, ended by a fall, or ended alive on the ant's back
 (`flipped`); the mean final error (m); and the worst single evaluation's fraction of routes that
 fell or flipped. Without `--independent` every route's evaluation k starts from the same reset

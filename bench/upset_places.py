@@ -100,8 +100,8 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
                  min_clearance: float = -np.inf) -> dict:
     """Upsets and metres walked per bin (module docstring) over an evaluation's episodes `ep`
     (`load_episodes`: cells (n, 2), arrival / fell / flipped (n, k), final_xy (n, k, 2)) of `plan`'s
-    routes. Returns the counts, `tables` {binning: rows of from, to, km, upsets, per_km}, and the
-    upset points (u, 2) and the routes' turn points (t, 2) in metres; over the arrived episodes, the
+    routes. Returns the counts, `tables` {binning: rows of from, to, km, upsets, per_km}, the
+    `turn_table` (all the metres, whatever `min_clearance`), the upset points (u, 2) and the routes' turn points (t, 2) in metres; over the arrived episodes, the
     median arrival step and the median of route length / time to arrive (m/s)."""
     routes = {r.cell: r for r in routes_from_plan(plan)}
     cells = [tuple(c) for c in ep["cells"].tolist()]
@@ -154,6 +154,8 @@ def upset_places(layout: Layout, plan: dict, ep: dict[str, np.ndarray], turn_deg
             "arrival_step_median": float(np.median(arrival_steps)) if arrival_steps else None,
             "route_speed_median": float(np.median(speeds)) if speeds else None,
             "min_clearance": None if np.isinf(min_clearance) else min_clearance, "tables": tables,
+            "turn_table": turn_table(layout.start, [routes[c].waypoints for c in cells], arrived, upset,
+                                     ep["final_xy"], TURN_WINDOW),
             "points": np.asarray(points).reshape(-1, 2), "turn_points": np.vstack(turn_points + [np.empty((0, 2))])}
 
 
@@ -285,9 +287,6 @@ def main() -> None:
     ep = load_episodes(args.episodes)
     res = upset_places(layout, plan, ep, args.turn_degrees, args.min_clearance)
     res["dem_parts"] = dem_parts(ep)
-    routes = {r.cell: r for r in routes_from_plan(plan)}
-    res["turn_table"] = turn_table(layout.start, [routes[tuple(c)].waypoints for c in ep["cells"].tolist()],
-                                   ep["arrival"] >= 0, ep["fell"] | ep["flipped"], ep["final_xy"], TURN_WINDOW)
     print_tables(res)
     print(f"\nby the heading turned from and the side turned to (a turn's upsets: within {TURN_WINDOW:g} m of it; "
           "bench/turn_stability.py measures the same on the open floor)\n")
