@@ -33,7 +33,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
+from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, hold_point, reachable_cells
 from envs.layout import layout_from_dict
 from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
@@ -117,6 +117,14 @@ class Args:
     many steps (0.05 s each), short of --hold-radius of its final cell, acts with the policy's samples
     until it leaves that point; the mean action has fixed points where an ant stands in the open, 1-2 m
     short of its goal (`RouteController`). 0: off"""
+    hold_clearance: float | None = None
+    """m: a final cell whose centre lies nearer a wall face than this is held at its point nearest the
+    centre that is this far from the walls (`envs.ground_truth.hold_point`), as the ant cannot stand at
+    the centre; the DEM is still measured from the centre. Default: the centre of every cell"""
+    turn_rate: float | None = None
+    """degrees per second: the direction from the ant to its goal turns at most this fast on the way
+    (not while holding the final cell), so a corner is handed over as a sweep, not as a jump of the
+    goal (`RouteController`). Default: off"""
     shared_noise: bool = False
     """environment k starts with the same reset noise for every cell (common random numbers; the
     protocol of the tables before session 6). Default: every (cell, environment) its own noise:
@@ -146,16 +154,23 @@ class RouteController:
     mean action alone has fixed points: an ant that comes to rest in the open, 1-2 m short of its
     look-ahead goal, and stands there for the rest of the episode (README, "Corrected metrics").
     With `stall_steps`, "mean" acts with samples only where an ant has stood within STALL_RADIUS m of
-    one point for that many steps, short of `hold_radius` of its final cell, until it leaves it."""
+    one point for that many steps, short of `hold_radius` of its final cell, until it leaves it.
+    With `turn_rate` (degrees/s) the goal handed on the way is the route's goal turned about the ant
+    toward it from the direction handed the step before by at most that rate: at a corner the ant
+    is steered round an arc instead of being handed the next leg at once."""
 
     def __init__(self, agent, routes: list[Route], pass_radius: float, lookahead: float,
-                 route_actions: str = "mean", hold_radius: float = HOLD_RADIUS, stall_steps: int = 0):
+                 route_actions: str = "mean", hold_radius: float = HOLD_RADIUS, stall_steps: int = 0,
+                 turn_rate: float | None = None):
         if route_actions not in ("mean", "sample"):
             raise UserError(f"route actions must be 'mean' or 'sample', got '{route_actions}'")
         if stall_steps < 0:
             raise UserError(f"--stall-steps must be 0 (off) or more, got {stall_steps}")
+        if turn_rate is not None and not turn_rate > 0:
+            raise UserError(f"--turn-rate is in degrees per second and must be above 0, got {turn_rate}")
         self.agent, self.routes, self.pass_radius, self.lookahead = agent, routes, pass_radius, lookahead
         self.route_actions, self.hold_radius, self.stall_steps = route_actions, hold_radius, int(stall_steps)
+        self.turn_rate = turn_rate
 
     def begin(self, sims: AntGoalSims, units: np.ndarray) -> None:
         kmax = max(len(self.routes[u].waypoints) for u in units)
@@ -167,6 +182,8 @@ class RouteController:
         self.tolerance = np.array([self.routes[u].corner_tolerance for u in units])
         self.anchor = sims.xy(np.arange(len(units)))       # where each ant last stood still, and since when
         self.still = np.zeros(len(units), dtype=int)
+        self.heading = np.full(len(units), np.nan)     # direction (rad) of the goal handed last, from the ant
+        self.max_turn = None if self.turn_rate is None else np.radians(self.turn_rate) * sims.dt
 
     def act(self, sims: AntGoalSims, a: np.ndarray) -> np.ndarray:
         xy = sims.xy(a)
@@ -175,7 +192,10 @@ class RouteController:
         self.still[a[~moved]] += 1
         self.wp_i[a], goal_i = follow_route(self.wps[a], self.wp_i[a], self.last[a], xy,
                                             self.pass_radius, self.lookahead, self.tolerance[a])
-        sims.set_goal(self.goal_points(a, xy, goal_i), a)
+        goals = self.goal_points(a, xy, goal_i)
+        if self.max_turn is not None:
+            goals = self.turned_goals(a, xy, goals, goal_i)
+        sims.set_goal(goals, a)
         obs = sims.observe(a)
         if self.agent.preview:
             obs = np.concatenate([obs, preview_points(self.wps[a], goal_i, self.last[a]) - xy], axis=1)
@@ -197,6 +217,20 @@ class RouteController:
         noise[stalled] = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a[stalled].tolist()])
         return noise
 
+    def turned_goals(self, a: np.ndarray, xy: np.ndarray, goals: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
+        """`goals` (n, 2) of envs `a` with torsos `xy`, each turned about its ant toward the direction
+        handed the step before, to within `max_turn` rad of it (its distance kept); the final cell's
+        goal within `hold_radius` is handed as it is."""
+        offset = goals - xy
+        want = np.arctan2(offset[:, 1], offset[:, 0])
+        last = self.heading[a]
+        step = np.angle(np.exp(1j * (want - last)))               # wrapped to (-pi, pi]
+        turned = np.where(np.isnan(last), want, last + np.clip(step, -self.max_turn, self.max_turn))
+        holding = (goal_i == self.last[a]) & (np.linalg.norm(offset, axis=1) < self.hold_radius)
+        turned[holding] = want[holding]
+        self.heading[a] = turned
+        return xy + np.linalg.norm(offset, axis=1)[:, None] * np.stack([np.cos(turned), np.sin(turned)], axis=1)
+
     def goal_points(self, a: np.ndarray, xy: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
         """The goals (n, 2), m, handed to envs `a` at torsos `xy`: their routes' waypoints `goal_i`."""
         return self.wps[a, goal_i]
@@ -205,7 +239,8 @@ class RouteController:
         """What decides the actions: the policy's weights, the routes and the following rule."""
         return [self.agent.state_dict(), [(r.cell, r.waypoints, r.frame, r.corner_tolerance) for r in self.routes],
                 self.pass_radius, self.lookahead, self.route_actions, self.hold_radius,
-                *([self.stall_steps] if self.stall_steps else [])]   # journals written before the option still resume
+                *([self.stall_steps] if self.stall_steps else []),   # journals written before the options still resume
+                *([("turn_rate", self.turn_rate)] if self.turn_rate is not None else [])]
 
 
 def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
@@ -319,12 +354,12 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
-                    seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
+                    turn_rate: float | None = None, seed: int = 0, shared_noise: bool = False, batch: int = 256, nthread: int = 2,
                     progress: bool = True, journal: str | Path | None = None, resume: bool = False) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
-    controller = RouteController(agent, routes, pass_radius, lookahead, route_actions)
+    controller = RouteController(agent, routes, pass_radius, lookahead, route_actions, turn_rate=turn_rate)
     return evaluate_units(controller, layout, targets, num_evals,
                           success_radius=success_radius, seed=seed, shared_noise=shared_noise, batch=batch,
                           nthread=nthread, progress=progress, journal=journal, resume=resume)
@@ -529,6 +564,10 @@ def write_table(metrics_json: dict, path: Path) -> None:
                             if m.get("resumed_episodes") else "") + "."
                          + (f" An ant standing still on its way for {m['stall_steps']} steps acted with the policy's "
                             "samples until it moved (`--stall-steps`)." if m.get("stall_steps") else "")
+                         + (f" {m['held_off_walls']} cells within {m['hold_clearance']:g} m of a wall were held at their "
+                            "point that far from it (`--hold-clearance`)." if m.get("hold_clearance") is not None else "")
+                         + (f" The direction to the goal on the way turned at most {m['turn_rate']:g} degrees "
+                            "per second (`--turn-rate`)." if m.get("turn_rate") is not None else "")
                          + (f" Reached in at least half of their episodes: {m['arrived_cells']} cells, DEM over "
                             f"them {m['dem_arrived_cells']:.2f}." if m.get("dem_arrived_cells") is not None else ""))
     text = ("# Corrected QD metrics\n\nQD-score = sum over filled cells of (objective + reward_offset x episode "
@@ -578,13 +617,31 @@ def plan_units(args: Args):
     if args.corner_tolerance is not None:
         routes = [replace(r, corner_tolerance=args.corner_tolerance) for r in routes]
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
+    if args.hold_clearance is not None:
+        routes = held_off_walls(p.layout, routes, args.hold_clearance)
     controller = RouteController(p.agent, routes, args.pass_radius, args.lookahead, args.route_actions,
-                                 args.hold_radius, args.stall_steps)
+                                 args.hold_radius, args.stall_steps, args.turn_rate)
     tolerances = Counter(f"{r.corner_tolerance:g}" for r in routes)
     return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
             {"plan": args.plan, "ckpt": p.ckpt, "lookahead": args.lookahead, "pass_radius": args.pass_radius,
              "corner_tolerance": dict(sorted(tolerances.items())), "route_actions": args.route_actions,
-             "hold_radius": args.hold_radius, "stall_steps": args.stall_steps}, walked_routes(p.plan))
+             "hold_radius": args.hold_radius, "stall_steps": args.stall_steps,
+             **({"turn_rate": args.turn_rate} if args.turn_rate is not None else {}),
+             **({"hold_clearance": args.hold_clearance,
+                 "held_off_walls": int(sum(not np.array_equal(r.waypoints[-1], t) for r, t in zip(routes, targets)))}
+                if args.hold_clearance is not None else {})}, walked_routes(p.plan))
+
+
+def held_off_walls(layout: Layout, routes: list[Route], clearance: float) -> list[Route]:
+    """`routes` whose last waypoint (their cell's centre) lies within `clearance` m of a wall face
+    ending at the cell's `hold_point` instead: the point of the cell the ant can stand on."""
+    if not clearance > 0:
+        raise UserError(f"--hold-clearance is a distance from the walls in m and must be above 0, got {clearance}")
+    out = []
+    for r in routes:
+        end = hold_point(layout, r.cell, clearance)
+        out.append(r if np.array_equal(end, r.waypoints[-1]) else replace(r, waypoints=np.vstack([r.waypoints[:-1], end])))
+    return out
 
 
 def walked_routes(plan: dict) -> np.ndarray | None:

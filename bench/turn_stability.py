@@ -51,6 +51,8 @@ class Args:
     """m on either side of a turn whose upsets are the turn's"""
     frame: str = IDENTITY
     """walk the routes through this symmetry (envs/symmetry.py)"""
+    turn_rate: float | None = None
+    """eval_corrected.py --turn-rate (degrees/s); default: off"""
     seed: int = 0
     nthread: int = 2
     out: str | None = None
@@ -81,17 +83,21 @@ def main() -> None:
     steps = int(args.leg * args.legs / 0.05) + 100     # time for a 1 m/s walk (the ant walks these at 1.5-2)
     layout = replace(load_layout("ant_open"), episode_length=steps)
     res = evaluate_routes(agent, layout, routes, args.evals, success_radius=0.3, seed=args.seed,
-                          nthread=args.nthread)
+                          nthread=args.nthread, turn_rate=args.turn_rate)
     upset = res["fell"] | res["flipped"]
     table = turn_table(layout.start, [r.waypoints for r in routes], res["arrival"] >= 0, upset, res["final_xy"],
                        args.turn_window)
-    print(f"{upset.size} walks of {len(routes)} staircases ({args.legs} legs of {args.leg:g} m), frame {args.frame}: "
-          f"arrived {100 * (res['arrival'] >= 0).mean():.1f}%, upset {100 * upset.mean():.1f}%\n")
+    arrived = res["arrival"] >= 0
+    median_arrival = float(np.median(res["arrival"][arrived])) if arrived.any() else None
+    print(f"{upset.size} walks of {len(routes)} staircases ({args.legs} legs of {args.leg:g} m), frame {args.frame}"
+          + (f", turn rate {args.turn_rate:g} deg/s" if args.turn_rate is not None else "")
+          + f": arrived {100 * arrived.mean():.1f}% (median step {median_arrival}), upset {100 * upset.mean():.1f}%\n")
     print_turn_table(table, args.turn_window)
     if args.out:
-        out = {"ckpt": args.ckpt, "frame": args.frame, "evals": args.evals, "leg": args.leg, "legs_per_route": args.legs,
+        out = {"ckpt": args.ckpt, "frame": args.frame, "turn_rate": args.turn_rate, "evals": args.evals, "leg": args.leg, "legs_per_route": args.legs,
                "spacing": args.spacing, "turn_window": args.turn_window, "walks": int(upset.size),
-               "arrived": float((res["arrival"] >= 0).mean()), "upset": float(upset.mean()), **table}
+               "arrived": float(arrived.mean()), "median_arrival_step": median_arrival, "upset": float(upset.mean()),
+               **table}
         atomic_write(ROOT / args.out, lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
         print(f"-> {args.out}")
 

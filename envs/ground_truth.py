@@ -38,6 +38,24 @@ def wall_clearance(layout: Layout, pts: np.ndarray) -> np.ndarray:
     return out
 
 
+def hold_point(layout: Layout, cell, clearance: float, margin: float = 0.1, step: float = 0.025) -> np.ndarray:
+    """The point (2,) of `cell` nearest its centre that lies at least `clearance` m from every wall
+    face and `margin` m inside the cell's edges (searched on a grid of `step` m); the one farthest
+    from the walls where no point has that clearance. The centre itself when it is clear."""
+    centre = layout.cell_center(cell)
+    if wall_clearance(layout, centre)[0] >= clearance:
+        return centre
+    half = layout.cell_size / 2 - margin
+    ahead = [np.arange(0.0, h + 1e-9, step) for h in half]           # the centre's row and column included
+    gx, gy = (np.concatenate([-a[:0:-1], a]) for a in ahead)
+    pts = centre + np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+    clear = wall_clearance(layout, pts)
+    ok = clear >= clearance
+    if not ok.any():
+        return pts[np.argmax(clear)]
+    return pts[ok][np.argmin(np.linalg.norm(pts[ok] - centre, axis=1))]
+
+
 EIGHT_NEIGHBOURS = ((1, 0), (0, 1), (1, 1), (1, -1))
 
 

@@ -153,16 +153,63 @@ def test_a_stalled_ant_acts_with_samples_until_it_moves_but_not_while_holding_it
         ec.RouteController(agent, routes, 0.5, 2.0, "mean", stall_steps=-1)
 
 
+def test_the_direction_to_the_goal_turns_at_most_the_turn_rate_but_not_while_holding():
+    class Floor:                 # two ants at the origin, 0.05 s per step
+        dt = 0.05
+
+        def xy(self, idx):
+            return np.zeros((len(idx), 2))
+
+    routes = [ec.Route((0, 0), np.array([[3.0, 0.0], [3.0, 3.0], [6.0, 3.0]])), ec.Route((1, 0), np.array([[1.0, 0.0]]))]
+    ctl = ec.RouteController(Agent(), routes, ec.PASS_RADIUS, 2.0, turn_rate=90.0)
+    a, xy = np.arange(2), np.zeros((2, 2))
+    ctl.begin(Floor(), a)
+    on_way, holding = np.array([0, 0]), np.array([2, 0])     # waypoint indices: route 1's only one is its last
+    first = ctl.turned_goals(a, xy, np.array([[2.0, 0.0], [1.0, 0.0]]), on_way)
+    np.testing.assert_allclose(first, [[2.0, 0.0], [1.0, 0.0]])          # nothing handed before: as it is
+    turned = ctl.turned_goals(a, xy, np.array([[0.0, 2.0], [0.0, 1.0]]), on_way)
+    step = np.radians(90.0 * 0.05)
+    np.testing.assert_allclose(turned[0], 2.0 * np.array([np.cos(step), np.sin(step)]))   # 4.5 degrees, 2 m away
+    np.testing.assert_allclose(turned[1], [0.0, 1.0], atol=1e-12)      # the final cell within the hold radius
+    back = ctl.turned_goals(a, xy, np.array([[1.5, -0.1], [0.0, 1.0]]), holding)
+    np.testing.assert_allclose(back[0], [1.5, -0.1])                   # route 0 now holds its cell: as it is
+    with pytest.raises(UserError, match="--turn-rate is in degrees per second"):
+        ec.RouteController(Agent(), routes, 0.5, 2.0, turn_rate=0.0)
+
+
+def test_a_cell_beside_a_wall_is_held_at_its_nearest_point_clear_of_the_wall():
+    from envs.ground_truth import hold_point, wall_clearance
+    layout = load_layout("ant_maze")          # 1.125 m cells; the wall x = 20 (radius 0.5) from y = -4 to 19
+    beside, open_cell = (21, 4), (5, 5)         # centres 0.31 m and 5.7 m from a wall face
+    centre = layout.cell_center(beside)
+    point = hold_point(layout, beside, 0.75)
+    assert wall_clearance(layout, point)[0] >= 0.75
+    np.testing.assert_allclose(point, [19.5 - 0.7625, centre[1]])     # straight off the face, on the 0.025 m grid
+    assert np.all(np.abs(point - centre) <= layout.cell_size / 2 - 0.1)      # inside the cell, 0.1 m from its edges
+    np.testing.assert_array_equal(hold_point(layout, open_cell, 0.75), layout.cell_center(open_cell))
+    far = hold_point(layout, beside, 5.0)       # no point of the cell is that clear: the clearest one
+    assert far[0] == pytest.approx(centre[0] - (layout.cell_size[0] / 2 - 0.1), abs=0.025)   # the grid point nearest the edge
+    routes = [ec.Route(c, np.array([[0.0, 0.0], layout.cell_center(c)])) for c in (beside, open_cell)]
+    held = ec.held_off_walls(layout, routes, 0.75)
+    np.testing.assert_array_equal(held[0].waypoints, [[0.0, 0.0], point])
+    assert held[1] is routes[1]
+    with pytest.raises(UserError, match="--hold-clearance is a distance"):
+        ec.held_off_walls(layout, routes, 0.0)
+
+
 def test_table_lists_ours_beside_paper(tmp_path):
     row = {"qd_score": 4.0e5, "coverage": 0.5, "best": 1000.0, "dem": 0.3, "num_evals": 50, "aggregate": "mean",
            "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
     baseline = {**row, "coverage": 0.25, "archive": "a.safetensors", "train_env_steps": 10_000_000,
                 "train_wall_time_s": 600.0}
-    row.update(arrived_cells=7, dem_arrived_cells=0.125, stall_steps=40)
+    row.update(arrived_cells=7, dem_arrived_cells=0.125, stall_steps=40, turn_rate=180.0, hold_clearance=0.75,
+               held_off_walls=3)
     ec.write_table({"ant_trap": {"MAP-Elites": baseline, ec.METHOD: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
     assert "Reached in at least half of their episodes: 7 cells, DEM over them 0.12." in text
     assert "standing still on its way for 40 steps" in text
+    assert "turned at most 180 degrees per second" in text
+    assert "3 cells within 0.75 m of a wall were held at their point that far from it" in text
     assert text.count("Reached in at least half") == 1 and text.count("standing still") == 1   # not the baseline's
     ours = "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |"
     me = "| MAP-Elites (ours, MuJoCo) | 4.00 | 25.00% | 1000 | 0.30 | - | - | - | - |"
