@@ -205,7 +205,7 @@ class RouteController:
         """Standard-normal noise (n, 8) for the actions of envs `a` (a zero row: the mean action), or
         None for the mean action throughout; `obs` (n, d) are their observations, `goal_i` (n,) the
         waypoints they are handed."""
-        holding = (goal_i == self.last[a]) & (np.linalg.norm(obs[:, :2], axis=1) < self.hold_radius)
+        holding = self.holding(a, goal_i, obs[:, :2])
         if self.route_actions == "sample":
             noise = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a.tolist()])
             noise[holding] = 0.0
@@ -217,6 +217,11 @@ class RouteController:
         noise[stalled] = np.stack([sims.rngs[i].standard_normal(ACT_DIM) for i in a[stalled].tolist()])
         return noise
 
+    def holding(self, a: np.ndarray, goal_i: np.ndarray, offset: np.ndarray) -> np.ndarray:
+        """(n,) bool: envs `a` handed their final cell (`goal_i`) as the goal, within `hold_radius`
+        of it (`offset` (n, 2): goal minus torso, m)."""
+        return (goal_i == self.last[a]) & (np.linalg.norm(offset, axis=1) < self.hold_radius)
+
     def turned_goals(self, a: np.ndarray, xy: np.ndarray, goals: np.ndarray, goal_i: np.ndarray) -> np.ndarray:
         """`goals` (n, 2) of envs `a` with torsos `xy`, each turned about its ant toward the direction
         handed the step before, to within `max_turn` rad of it (its distance kept); the final cell's
@@ -226,7 +231,7 @@ class RouteController:
         last = self.heading[a]
         step = np.angle(np.exp(1j * (want - last)))               # wrapped to (-pi, pi]
         turned = np.where(np.isnan(last), want, last + np.clip(step, -self.max_turn, self.max_turn))
-        holding = (goal_i == self.last[a]) & (np.linalg.norm(offset, axis=1) < self.hold_radius)
+        holding = self.holding(a, goal_i, offset)
         turned[holding] = want[holding]
         self.heading[a] = turned
         return xy + np.linalg.norm(offset, axis=1)[:, None] * np.stack([np.cos(turned), np.sin(turned)], axis=1)

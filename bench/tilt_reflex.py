@@ -80,6 +80,11 @@ class ReflexController(ec.RouteController):
         return noise
 
 
+def went_down(res: dict) -> np.ndarray:
+    """Episodes that fell or were upside down at any step (`evaluate_units` results)."""
+    return res["fell"] | (res["flip_step"] >= 0)
+
+
 def parse_variant(text: str) -> tuple[str, float]:
     if text == "none":
         return "none", -np.inf
@@ -102,7 +107,7 @@ def main() -> None:
     ep = np.load(args.episodes)
     if len(ep["cells"]) != len(routes) or not np.array_equal(ep["cells"], [r.cell for r in routes]):
         raise UserError(f"{args.episodes} holds {len(ep['cells'])} cells that are not {args.plan}'s routes")
-    upset = ep["fell"] | (ep["flip_step"] >= 0)
+    upset = went_down(ep)
     units, evals = np.nonzero(upset)
     replayed = [routes[u] for u in units]
     targets = np.array([r.waypoints[-1] for r in replayed])
@@ -121,7 +126,7 @@ def main() -> None:
                                     batch=len(replayed), progress=False)
             err = np.linalg.norm(res["final_xy"][:, 0] - targets, axis=1)
             r = out["variants"][name] = {
-                "upset_again": int((res["fell"] | (res["flip_step"] >= 0)).sum()),
+                "upset_again": int(went_down(res).sum()),
                 "upright_at_end": int((~res["fell"] & ~res["flipped"]).sum()),
                 "arrived": int((res["arrival"] >= 0).sum()), "ended_within_0.5m": int((err < 0.5).sum()),
                 "mean_final_error_m": float(err.mean()), "wall_s": round(time.time() - t0)}
@@ -139,7 +144,7 @@ def main() -> None:
                                    stall_steps=args.stall_steps, mode=mode, below=below)
             res = ec.evaluate_units(ctl, plan.layout, targets, 1, success_radius=plan.success_radius, seed=args.seed,
                                     progress=False)
-            up = (res["fell"] | (res["flip_step"] >= 0))[:, 0]
+            up = went_down(res)[:, 0]
             r = out["variants"].setdefault(name, {})["first_eval"] = {
                 "upset": int(up.sum()), "upset_in_file": int(before_upset.sum()),
                 "only_here": int((up & ~before_upset).sum()), "only_in_file": int((~up & before_upset).sum()),
