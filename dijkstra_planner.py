@@ -77,7 +77,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
-from envs.routes import CORNER_TOLERANCE, corner_tolerances, segment_projection
+from envs.routes import CORNER_TOLERANCE, corner_tolerances, heading_charge, segment_projection
 from envs.symmetry import frame_names, in_frame
 from envs.turns import load_turn_table, safest_frame
 from policy import atomic_write, load_policy
@@ -440,13 +440,8 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
         """`c` (m) charged for the edge's heading and its turn (`off_axis_cost`, `turn_cost`)."""
         if off_axis_cost <= 0 and turn_cost <= 0:
             return c
-        heading = layout.cell_center(p.dst) - leaving(p.src)
-        c *= 1.0 + off_axis_cost * abs(np.sin(2.0 * np.arctan2(heading[1], heading[0])))
-        if turn_cost > 0 and p.src != start:
-            came = layout.cell_center(p.src) - leaving(tuple(parent[at(p.src)]))
-            cos = heading @ came / max(np.linalg.norm(heading) * np.linalg.norm(came), 1e-12)
-            c += turn_cost * np.arccos(np.clip(cos, -1.0, 1.0)) / (np.pi / 2)
-        return c
+        came = None if p.src == start else layout.cell_center(p.src) - leaving(tuple(parent[at(p.src)]))
+        return heading_charge(c, layout.cell_center(p.dst) - leaving(p.src), came, off_axis_cost, turn_cost)
 
     def cost(p: Probe) -> float:
         """The edge's cost (m) once its probe succeeded: its length, or more if the ant was slow,

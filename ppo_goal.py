@@ -115,6 +115,14 @@ class Args:
     """with --route-goals, m: how far off its line the look-ahead may skip a waypoint
     (`envs.routes.follow_route`); with several, each route draws one, as the planner's walks give each
     evaluated cell its own (`dijkstra_planner.py --corner-tolerances`)"""
+    route_off_axis_cost: float = 0.0
+    """with --route-goals: route along the cheapest paths under the planner's charge on an edge's
+    heading (`dijkstra_planner.py --off-axis-cost`), not the shortest; 0: the shortest paths"""
+    route_turn_cost: float = 0.0
+    """with --route-goals, m per 90 degrees turned: the planner's `--turn-cost` on those paths"""
+    route_charged_fraction: float = 1.0
+    """with a route charge above 0, the share of the routes that are charged; the rest are shortest
+    paths (which run mostly diagonally, as the trap's plans do)"""
     frames: tuple[str, ...] = ("r0",)
     """the ant's symmetries to train in (envs/symmetry.py; "all" for the 8): env i runs through
     frame i mod their number, as the planner and evaluator run the policy through them"""
@@ -205,6 +213,12 @@ def main() -> None:
     if args.reward.route_progress and not args.route_goals:
         raise UserError("--reward.route-progress needs --route-goals: it pays the speed along a route")
     corner_tolerances(args.route_corner_tolerances, "--route-corner-tolerances")
+    if min(args.route_off_axis_cost, args.route_turn_cost) < 0 or not 0 <= args.route_charged_fraction <= 1:
+        raise UserError("--route-off-axis-cost and --route-turn-cost must be 0 or more, "
+                        f"--route-charged-fraction within 0..1, got {args.route_off_axis_cost}, "
+                        f"{args.route_turn_cost}, {args.route_charged_fraction}")
+    if (args.route_off_axis_cost or args.route_turn_cost) and not args.route_goals:
+        raise UserError("--route-off-axis-cost and --route-turn-cost need --route-goals: they shape the routes")
     if args.route_preview and not args.route_goals:
         raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:
@@ -238,7 +252,9 @@ def main() -> None:
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
-                          preview=args.route_preview, corner_tolerances=args.route_corner_tolerances)
+                          preview=args.route_preview, corner_tolerances=args.route_corner_tolerances,
+                          off_axis_cost=args.route_off_axis_cost, turn_cost=args.route_turn_cost,
+                          charged_fraction=args.route_charged_fraction)
     frames = tuple(frame_names(args.frames))
     if frames != (IDENTITY,):
         envs = FramedVectorEnv(envs, frames)

@@ -10,6 +10,7 @@ ant meets walls at corners and at speed.
 """
 from __future__ import annotations
 
+import heapq
 from collections import deque
 
 import numpy as np
@@ -39,6 +40,19 @@ def corner_tolerances(values, flag: str) -> list[float]:
     if not tolerances or min(tolerances) < 0:
         raise UserError(f"{flag} must be one or more distances of 0 m or more, got {list(values)}")
     return tolerances
+
+
+def heading_charge(length: float, heading: np.ndarray, came: np.ndarray | None, off_axis_cost: float,
+                   turn_cost: float) -> float:
+    """An edge's cost (m), `length` (m) charged for its heading and its turn, as the planner prices
+    its edges (`dijkstra_planner.py --off-axis-cost --turn-cost`): times 1 + off_axis_cost * |sin 2a|,
+    a the heading's angle (2,), plus turn_cost per 90 degrees between `came` (2,), the edge the
+    source was reached by, and `heading` (no turn charged without `came`)."""
+    c = length * (1.0 + off_axis_cost * abs(np.sin(2.0 * np.arctan2(heading[1], heading[0]))))
+    if turn_cost > 0 and came is not None:
+        cos = heading @ came / max(np.linalg.norm(heading) * np.linalg.norm(came), 1e-12)
+        c += turn_cost * np.arccos(np.clip(cos, -1.0, 1.0)) / (np.pi / 2)
+    return c
 
 
 def follow_route(wps: np.ndarray, wp_i: np.ndarray, last: np.ndarray, xy: np.ndarray, pass_radius: float,
@@ -139,12 +153,18 @@ class RouteGoals:
     observation, whose route has already been replaced, shows its goal there (a route's end).
     The reward config's `route_progress` adds that many times the speed along the route (m/s, from
     `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`. Each route is
-    followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`).
+    followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`). With
+    `off_axis_cost` or `turn_cost` above 0, a share `charged_fraction` of the routes is instead the
+    cheapest path under the planner's heading charges (`heading_charge`; at most `max_route_cells`
+    cells too): the long straight legs along rows and columns, joined by right-angle turns, that the
+    shipped maze plan walks (`dijkstra_planner.py --off-axis-cost 1 --turn-cost 1`), where the
+    shortest paths of the cell graph run mostly diagonally.
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = LOOKAHEAD, pass_radius: float = 0.5,
                  hold_steps: int = 0, seed: int = 0, preview: bool = False,
-                 corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)):
+                 corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,), off_axis_cost: float = 0.0,
+                 turn_cost: float = 0.0, charged_fraction: float = 1.0):
         if vec.sims.resample_goal_on_success:
             raise ValueError("RouteGoals moves the goals itself: build the env without resample_goal_on_success")
         self.vec, self.sims = vec, vec.sims
@@ -166,6 +186,9 @@ class RouteGoals:
             raise UserError(f"--route-goals: layout '{vec.layout.name}' has no two joined free cells to route between")
         self.cell_xy = np.array([self.centers[u] for u in self.cells])
         self.rng = np.random.default_rng(seed)
+        self.off_axis_cost, self.turn_cost = float(off_axis_cost), float(turn_cost)
+        self.charged_fraction = float(charged_fraction) if self.off_axis_cost > 0 or self.turn_cost > 0 else 0.0
+        self.charged_trees: dict = {}      # start cell -> its cheapest-path tree (the graph never changes)
         K = self.max_route_cells + 1
         self.wps = np.zeros((self.num_envs, K, 2))
         self.last = np.zeros(self.num_envs, dtype=int)
@@ -176,8 +199,25 @@ class RouteGoals:
         self.route_s = np.zeros(self.num_envs)           # route_position after the last hand-on, kept only with route progress
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
-        """Waypoints (k, 2), m: a shortest path from the free cell nearest to `xy` to a random cell."""
+        """Waypoints (k, 2), m: a shortest (or with the heading charges, cheapest) path from the free
+        cell nearest to `xy` to a random cell."""
         start = self.cells[int(np.argmin(np.linalg.norm(self.cell_xy - xy, axis=1)))]
+        if self.charged_fraction and self.rng.random() < self.charged_fraction:
+            if start not in self.charged_trees:
+                self.charged_trees[start] = self.charged_tree(start)
+            parent = self.charged_trees[start]
+        else:
+            parent = self.shortest_tree(start)
+        ends = [v for v in parent if v != start]
+        v = ends[self.rng.integers(len(ends))]
+        path = []
+        while v is not None:
+            path.append(self.centers[v])
+            v = parent[v]
+        return np.array(path[::-1])
+
+    def shortest_tree(self, start) -> dict:
+        """cell -> its parent on a fewest-steps path from `start` (breadth first, `max_route_cells` deep)."""
         parent, depth, todo = {start: None}, {start: 0}, deque([start])
         while todo:
             u = todo.popleft()
@@ -187,13 +227,29 @@ class RouteGoals:
                 if v not in parent:
                     parent[v], depth[v] = u, depth[u] + 1
                     todo.append(v)
-        ends = [v for v in parent if v != start]
-        v = ends[self.rng.integers(len(ends))]
-        path = []
-        while v is not None:
-            path.append(self.centers[v])
-            v = parent[v]
-        return np.array(path[::-1])
+        return parent
+
+    def charged_tree(self, start) -> dict:
+        """cell -> its parent on the cheapest path from `start` under `heading_charge`, the turn charged
+        against the edge the source was settled by, as the planner does; no path longer than
+        `max_route_cells` steps."""
+        parent, depth, cost, settled = {start: None}, {start: 0}, {start: 0.0}, set()
+        todo = [(0.0, start)]
+        while todo:
+            c, u = heapq.heappop(todo)
+            if u in settled:
+                continue
+            settled.add(u)
+            if depth[u] == self.max_route_cells:
+                continue
+            came = None if parent[u] is None else self.centers[u] - self.centers[parent[u]]
+            for v in self.edges[u]:
+                step = self.centers[v] - self.centers[u]
+                cv = c + heading_charge(float(np.linalg.norm(step)), step, came, self.off_axis_cost, self.turn_cost)
+                if v not in settled and cv < cost.get(v, np.inf):
+                    parent[v], depth[v], cost[v] = u, depth[u] + 1, cv
+                    heapq.heappush(todo, (cv, v))
+        return parent
 
     def _start_routes(self, envs: np.ndarray) -> None:
         xy = self.sims.xy(envs) if len(envs) else np.zeros((0, 2))

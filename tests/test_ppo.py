@@ -724,3 +724,32 @@ def test_route_progress_pays_the_speed_along_the_route(tmp_path, monkeypatch):
     assert terms.max() <= 2.0 * 5.0
     with pytest.raises(UserError, match="--reward.route-progress needs --route-goals"):
         train(monkeypatch, tmp_path, "--run-name", "alone", "--reward.route-progress", "1")
+
+
+def test_charged_training_routes_run_along_rows_and_columns_and_turn_seldom():
+    from envs import AntGoalVectorEnv
+    from envs.routes import RouteGoals
+    plain = RouteGoals(AntGoalVectorEnv(1, "ant_open", nthread=1), max_route_cells=8, seed=0)
+    charged = RouteGoals(AntGoalVectorEnv(1, "ant_open", nthread=1), max_route_cells=8, seed=0,
+                         off_axis_cost=1.0, turn_cost=1.0)
+    start = plain.cells[len(plain.cells) // 2]
+    short, cheap = plain.shortest_tree(start), charged.charged_tree(start)
+
+    def path(parent, v):
+        out = []
+        while v is not None:
+            out.append(v)
+            v = parent[v]
+        return np.array(out[::-1])
+
+    far = (start[0] + 4, start[1] + 3)             # 4 steps of the shortest paths, 3 of them diagonal
+    s, c = path(short, far), path(cheap, far)
+    assert len(s) == 5 and (np.abs(np.diff(s, axis=0)).sum(axis=1) == 2).sum() == 3
+    steps = np.diff(c, axis=0)
+    assert len(c) == 8 and (np.abs(steps).sum(axis=1) == 1).all()              # 7 steps along the axes
+    assert (np.abs(np.diff(steps, axis=0)).sum(axis=1) > 0).sum() == 1          # one right-angle turn
+    assert max(len(path(cheap, v)) for v in cheap) <= 9                          # still 8 steps at most
+    # a route drawn by the env follows one of the trees; a fraction of 0 draws only shortest paths
+    mixed = RouteGoals(AntGoalVectorEnv(1, "ant_open", nthread=1), max_route_cells=8, seed=0,
+                       off_axis_cost=1.0, charged_fraction=0.0)
+    np.testing.assert_array_equal(mixed.route_from(plain.cell_xy[0]), plain.route_from(plain.cell_xy[0]))
