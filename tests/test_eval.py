@@ -477,6 +477,27 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
 
 
+def test_episode_metrics_of_the_first_evaluations_are_those_of_a_shorter_run(tmp_path):
+    from bench.episode_metrics import episode_metrics
+    layout = load_layout("ant_trap")
+    cells = [(3, 4), (20, 5)]
+    targets = np.array([layout.cell_center(c) for c in cells])
+    # 3 episodes per cell: the first ends on its centre and arrives at step 30, the others 1 m off, upset
+    res = {"objective": np.zeros((2, 3)), "final_xy": np.repeat(targets[:, None] + [1.0, 0.0], 3, axis=1),
+           "fell": np.ones((2, 3), bool), "flipped": np.zeros((2, 3), bool), "arrival": np.full((2, 3), -1)}
+    res["final_xy"][:, 0], res["fell"][:, 0], res["arrival"][:, 0] = targets, False, 30
+    ec.save_episodes(tmp_path / "a.npz", cells, targets, res)
+    first = episode_metrics(dict(np.load(tmp_path / "a.npz")), layout, first_evals=1)
+    every = episode_metrics(dict(np.load(tmp_path / "a.npz")), layout)
+    assert (first["evals"], first["upsets"], first["dem"], first["median_arrival_step"]) == (1, 0, 0.0, 30.0)
+    assert (every["evals"], every["upsets"], every["median_arrival_step"]) == (3, 4, 30.0)
+    assert every["dem"] == pytest.approx(2 / 3) and first["filled_cells"] == 2
+    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "1")
+    assert r.returncode == 0 and "(1 evals): coverage" in r.stdout and "upsets 0 (0.00%)" in r.stdout, r.stderr
+    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "4")
+    assert r.returncode == 2 and "--first-evals must be within 1..3" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg():
     from bench.upset_places import STEP, upset_places
     from envs.layout import layout_from_dict
