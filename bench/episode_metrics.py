@@ -20,11 +20,11 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.compare_episodes import load_episodes  # noqa: E402
+from bench.compare_episodes import KEYS, load_episodes  # noqa: E402
 from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
 from eval_corrected import corrected_metrics  # noqa: E402
 
-PER_EPISODE = ("objective", "final_xy", "fell", "flipped", "arrival")
+PER_EPISODE = tuple(k for k in KEYS if k != "cells")  # the (U, N[, 2]) arrays, cut along N
 
 
 @dataclass
