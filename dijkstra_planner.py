@@ -759,6 +759,40 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
     return merged, chosen
 
 
+def choose_routes(agent, layout: Layout, plans: dict[str, list[dict]], cells: list[dict], summary: dict,
+                  trials: int, runoff: int, runoff_trials: int, success_radius: float, seed: int, runoff_seed: int,
+                  journal_stem: Path, score: str = "walks", resume: bool = False) -> tuple[list[dict], dict]:
+    """Per cell, the route among `plans` ({label: cell list, aligned}) that walks best: every route
+    walked `trials` times (`walk_frame_routes`, reset noise of seed stream `seed`), then, with
+    `runoff` > 0, each cell's best `runoff` routes `runoff_trials` times more (`runoff_seed`), and
+    chosen by all their walks (`choose_by_route_trials`; cells no plan reached keep their record in
+    `cells`). The walks are journaled at `<journal_stem>.walks.jsonl` and `.runoff.jsonl`. Returns the
+    cells and a summary of the walks; `summary` ({label: dict}) gets each plan's chosen cells and upset
+    rate."""
+    t1 = time.time()
+    walks = walk_frame_routes(agent, layout, plans, trials, success_radius, seed,
+                              journal=journal_stem.with_name(f"{journal_stem.name}.walks.jsonl"), resume=resume)
+    walk_time, runoff_summary = time.time() - t1, None
+    if runoff:
+        t2 = time.time()
+        finalists = runoff_routes(plans, walks, runoff, score)
+        walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, runoff_trials, success_radius, runoff_seed,
+                                                    only=finalists, resume=resume,
+                                                    journal=journal_stem.with_name(f"{journal_stem.name}.runoff.jsonl")))
+        runoff_summary = {"routes": runoff, "trials": runoff_trials, "seed": runoff_seed,
+                          "cells": len(set().union(*finalists.values())),
+                          "episodes": sum(map(len, finalists.values())) * runoff_trials, "wall_time_s": time.time() - t2}
+    cells, chosen = choose_by_route_trials(plans, walks, cells, score)
+    upset_rates = plan_upset_rates(walks)
+    for f, n in chosen.items():
+        summary.setdefault(f, {}).update(chosen_cells=n, walks_upset=upset_rates[f])
+    walked = [c["route_trials"] for c in cells if c.get("route_trials")]
+    return cells, {"trials": trials, "seed": seed,
+                   "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * trials,
+                   "cells_ended_inside_every_walk": int(sum(w["in_cell"] == w["walks"] for w in walked)),
+                   "wall_time_s": walk_time, **({"runoff": runoff_summary} if runoff_summary else {})}
+
+
 def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
     """dist (nx, ny) and parent (nx, ny, 2) of the archive cells alone."""
     m, (nx, ny) = result["margin"], layout.resolution
@@ -933,29 +967,10 @@ def main() -> None:
     cells, frame_summary = merge_frame_plans(plans)
     route_trials = None
     if args.route_trials:
-        t1 = time.time()
-        walks = walk_frame_routes(agent, layout, plans, args.route_trials, success_radius, ROUTE_TRIAL_SEED + args.seed,
-                                  journal=journal.with_name(f"{stem}.walks.jsonl"), resume=args.resume)
-        walk_time, runoff = time.time() - t1, None
-        if args.runoff_routes:
-            t2 = time.time()
-            finalists = runoff_routes(plans, walks, args.runoff_routes, args.route_score)
-            walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, args.runoff_trials, success_radius,
-                                                        RUNOFF_SEED + args.seed, only=finalists,
-                                                        journal=journal.with_name(f"{stem}.runoff.jsonl"),
-                                                        resume=args.resume))
-            runoff = {"routes": args.runoff_routes, "trials": args.runoff_trials, "seed": RUNOFF_SEED + args.seed,
-                      "cells": len(set().union(*finalists.values())),
-                      "episodes": sum(map(len, finalists.values())) * args.runoff_trials, "wall_time_s": time.time() - t2}
-        cells, chosen = choose_by_route_trials(plans, walks, cells, args.route_score)
-        upset_rates = plan_upset_rates(walks)
-        for f, n in chosen.items():
-            frame_summary[f].update(chosen_cells=n, walks_upset=upset_rates[f])
-        walked = [c["route_trials"] for c in cells if c.get("route_trials")]
-        route_trials = {"trials": args.route_trials, "seed": ROUTE_TRIAL_SEED + args.seed,
-                        "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * args.route_trials,
-                        "cells_ended_inside_every_walk": int(sum(w["in_cell"] == w["walks"] for w in walked)),
-                        "wall_time_s": walk_time, **({"runoff": runoff} if runoff else {})}
+        cells, route_trials = choose_routes(agent, layout, plans, cells, frame_summary, args.route_trials,
+                                            args.runoff_routes, args.runoff_trials, success_radius,
+                                            ROUTE_TRIAL_SEED + args.seed, RUNOFF_SEED + args.seed,
+                                            journal.with_name(stem), args.route_score, args.resume)
     wall = time.time() - t0
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "cells": cells,

@@ -43,7 +43,8 @@ class Args:
     """PNG of the cells arrived in one evaluation only"""
     plans: tuple[str, str] | None = None
     """the plans A and B were evaluated on: for the cells arrived in one only, their routes' mean length
-    in each, and in how many the frame or the route differs"""
+    in each, and in how many the frame or the route differs; and the episodes that ended inside and that
+    went down, over the cells whose route is the same in both plans and over those whose route differs"""
 
 
 def load_episodes(path: str) -> dict[str, np.ndarray]:
@@ -60,22 +61,49 @@ def load_episodes(path: str) -> dict[str, np.ndarray]:
 
 
 def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int], dict]:
-    """Per evaluated cell: arrived (bool), dem (m), upset (share of its episodes)."""
+    """Per evaluated cell: arrived (bool), dem (m), upset and inside (shares of its episodes: went down,
+    ended inside the cell), steps (mean arrival step)."""
     cells = [tuple(c) for c in ep["cells"].tolist()]
     arrived, dem = arrived_units(ep["arrival"]), descriptor_errors(layout, cells, ep["final_xy"])
     upset = (ep["fell"] | ep["flipped"]).mean(axis=1)
     # never arrived counts as the whole episode
     steps = np.where(ep["arrival"] >= 0, ep["arrival"], layout.episode_length).mean(axis=1)
-    return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u]), "steps": float(steps[u])}
-            for u, c in enumerate(cells)}
+    inside = [np.mean([tuple(layout.cell_of(xy)) == c for xy in ep["final_xy"][u]]) for u, c in enumerate(cells)]
+    return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u]), "steps": float(steps[u]),
+                "inside": float(inside[u])} for u, c in enumerate(cells)}
 
 
-def compare_routes(plans: tuple[str, str], cells: list, layout: Layout) -> str:
-    """For `cells`, the two plans' mean route length (m) and how many routes differ, in frame or waypoints."""
+def same_route(a, b) -> bool:
+    """Whether two `eval_corrected.Route`s are walked alike: the same frame, corner tolerance and waypoints."""
+    return (a.frame == b.frame and a.corner_tolerance == b.corner_tolerance and a.waypoints.shape == b.waypoints.shape
+            and np.allclose(a.waypoints, b.waypoints))
+
+
+def plan_routes(plans: tuple[str, str], cells: list) -> list[dict]:
+    """Each plan's routes {cell: Route}, after checking that both have one to every cell of `cells`."""
     routes = [{r.cell: r for r in routes_from_plan(load_plan(p))} for p in plans]
     missing = [c for c in cells if c not in routes[0] or c not in routes[1]]
     if missing:
         raise UserError(f"cell {missing[0]} has no route in one of --plans: give the plans the evaluations ran on")
+    return routes
+
+
+def compare_by_route(a: dict, b: dict, routes: list[dict], cells: list) -> str:
+    """Over the cells whose route is the same in both plans, and over those whose route differs: the
+    share of episodes that ended inside the cell and that went down, in A and in B."""
+    lines = []
+    for name, group in (("same route", [c for c in cells if same_route(routes[0][c], routes[1][c])]),
+                        ("other route", [c for c in cells if not same_route(routes[0][c], routes[1][c])])):
+        if group:
+            inside, upset = ([100 * np.mean([x[c][k] for c in group]) for x in (a, b)] for k in ("inside", "upset"))
+            lines.append(f"{name}: {len(group)} cells; episodes ended inside A {inside[0]:.1f}%, B {inside[1]:.1f}%; "
+                         f"upset A {upset[0]:.1f}%, B {upset[1]:.1f}%")
+    return "\n".join(lines)
+
+
+def compare_routes(plans: tuple[str, str], cells: list, layout: Layout) -> str:
+    """For `cells`, the two plans' mean route length (m) and how many routes differ, in frame or waypoints."""
+    routes = plan_routes(plans, cells)
     length = [np.mean([route_legs(layout.start, r[c].waypoints).sum() for c in cells]) for r in routes]
     frame = sum(routes[0][c].frame != routes[1][c].frame for c in cells)
     same = sum(routes[0][c].waypoints.shape == routes[1][c].waypoints.shape
@@ -109,6 +137,8 @@ def main() -> None:
         f"{tuple(np.round(layout.cell_center(c), 2).tolist())} {a[c]['dem']:.2f} -> {b[c]['dem']:.2f}" for c in moved))
     dem_a, dem_b = (np.mean([x[c]["dem"] for c in common]) for x in (a, b))
     print(f"DEM over the cells in both: A {dem_a:.2f}, B {dem_b:.2f}")
+    if args.plans:
+        print(compare_by_route(a, b, plan_routes(args.plans, common), common))
     if args.figure:
         draw(layout, only, args.episodes, Path(args.figure))
         print(f"-> {args.figure}")
