@@ -40,6 +40,7 @@ at a time, from states saved along the way; a walk measures the whole route with
 out differently and give another tree of routes, and the walks choose among them all. With many
 routes per cell and few walks each, the best-looking route is often a lucky one: `--runoff-routes M`
 walks each cell's best M routes `--runoff-trials` times more and chooses among them by all their walks.
+`route_pool.py` makes the same choice among the routes of plans made apart (`choose_routes`).
 
 Walks feed back into the probes' graph with `--hazard-rounds R`: every plan's routes are walked
 `--hazard-walks` times from the start, each walk that fell or turned over is put down to the edge of

@@ -75,7 +75,8 @@ def aligned_cells(plans: dict[str, dict]) -> tuple[dict, dict[str, list[dict]]]:
     (first, p0), *rest = plans.items()
     for label, p in rest:
         if p["layout"] != p0["layout"]:
-            raise UserError(f"plans '{first}' and '{label}' are of different layouts ({p0['layout'].get('name')} and {p['layout'].get('name')}): "
+            names = p0["layout"].get("name"), p["layout"].get("name")
+            raise UserError(f"plans '{first}' and '{label}' are of different layouts ({names[0]} and {names[1]}): "
                             "pool plans of one layout")
         if p.get("success_radius") != p0.get("success_radius"):
             raise UserError(f"plans '{first}' and '{label}' have different success radii "
@@ -100,6 +101,8 @@ def main() -> None:
         raise UserError(f"--walks and --runoff-trials must be at least 1 and --runoff-routes 0 or more, got "
                         f"{args.walks}, {args.runoff_trials} and {args.runoff_routes}")
     labels = plan_labels(list(args.plans))
+    if len(set(labels)) < len(labels):
+        raise UserError("--plans: a plan is given twice")
     loaded = {label: load_plan(path) for label, path in zip(labels, args.plans)}
     layout_dict, plans = aligned_cells(loaded)
     first = loaded[labels[0]]
@@ -114,7 +117,7 @@ def main() -> None:
         raise UserError(f"--resume: no journal at {stem}.walks.jsonl")
 
     t0 = time.time()
-    summary = {label: {"plan": path, "ckpt": loaded[label]["ckpt"], "reached_cells": loaded[label]["reached_cells"]}
+    summary = {label: {"plan": path, "ckpt": loaded[label]["ckpt"], "reached_cells": sum(c["reached"] for c in plans[label])}
                for label, path in zip(labels, args.plans)}
     cells, walks = choose_routes(agent, layout, plans, plans[labels[0]], summary, args.walks, args.runoff_routes,
                                  args.runoff_trials, success_radius, POOL_SEED + args.seed,

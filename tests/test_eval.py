@@ -303,6 +303,7 @@ def test_route_pool_bad_input_one_line(tiny_plan, tmp_path):
     for plans, message in (([d / "plan.json"], "two plans or more"),
                            ([d / "plan.json", tmp_path / "other_layout.json"], "different layouts"),
                            ([d / "plan.json", tmp_path / "fewer_cells.json"], "same planning cells"),
+                           ([d / "plan.json", d / "plan.json"], "given twice"),
                            ([d / "plan.json", d / "missing.json"], "does not exist")):
         r = _cli("route_pool.py", "--plans", *map(str, plans), "--out", str(tmp_path / "pooled.json"))
         assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (message, r.stderr)
