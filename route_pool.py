@@ -4,15 +4,18 @@
         --out runs/pooled_plan_ant_trap.json
 
 A plan (`dijkstra_planner.py`) is one draw: its probes' outcomes, hence its tree of routes, depend
-on the start state's reset noise and on the settings, and on AntTrap two draws of the same recipe
-for the same policy end up several points of coverage apart (BENCHMARKS.md, "Pooling the routes of
-several plans"). A route is only waypoints, with the frame and corner tolerance to walk it in, so
+on the start state's reset noise, the settings and the policy that probed, and on AntTrap one policy
+walks the routes of different plans several points of coverage apart (BENCHMARKS.md, "Pooling the
+routes of several plans"). A route is only waypoints, with the frame and corner tolerance to walk it in, so
 any policy can walk any plan's route. This script walks every plan's route to every cell `--walks`
 times from the start with the given policy, as the evaluator does, runs off each cell's best
 `--runoff-routes` routes `--runoff-trials` times more, and writes a plan in which every cell keeps
 the route that walked best (`dijkstra_planner.choose_routes`, the planner's own choice among its
 frames). The walks' reset noise comes from seed streams of their own, never the evaluator's, so the
 evaluation of the pooled plan stays out of sample.
+On AntTrap, pooling `ft_soup`'s four plans covered less than the shipped one of them alone: with 12 walks
+a route that goes down in 9% of walks looks as good as one that goes down in 5%, and the faster one wins
+the tie (BENCHMARKS.md).
 
 The output is a plan like any other: `python eval_corrected.py --plan <out>` evaluates it. The walks
 are journaled (runs/pool_<out name>.walks.jsonl, .runoff.jsonl); `--resume` replays them and goes on.
