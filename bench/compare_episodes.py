@@ -68,15 +68,20 @@ def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int],
     upset = (ep["fell"] | ep["flipped"]).mean(axis=1)
     # never arrived counts as the whole episode
     steps = np.where(ep["arrival"] >= 0, ep["arrival"], layout.episode_length).mean(axis=1)
-    inside = [np.mean([tuple(layout.cell_of(xy)) == c for xy in ep["final_xy"][u]]) for u, c in enumerate(cells)]
+    final_cells = layout.cell_of(ep["final_xy"].reshape(-1, 2)).reshape(ep["final_xy"].shape)
+    inside = (final_cells == np.asarray(cells)[:, None]).all(axis=2).mean(axis=1)
     return {c: {"arrived": bool(arrived[u]), "dem": float(dem[u]), "upset": float(upset[u]), "steps": float(steps[u]),
                 "inside": float(inside[u])} for u, c in enumerate(cells)}
 
 
+def same_waypoints(a, b) -> bool:
+    """Whether two `eval_corrected.Route`s pass the same waypoints."""
+    return a.waypoints.shape == b.waypoints.shape and np.allclose(a.waypoints, b.waypoints)
+
+
 def same_route(a, b) -> bool:
     """Whether two `eval_corrected.Route`s are walked alike: the same frame, corner tolerance and waypoints."""
-    return (a.frame == b.frame and a.corner_tolerance == b.corner_tolerance and a.waypoints.shape == b.waypoints.shape
-            and np.allclose(a.waypoints, b.waypoints))
+    return a.frame == b.frame and a.corner_tolerance == b.corner_tolerance and same_waypoints(a, b)
 
 
 def plan_routes(plans: tuple[str, str], cells: list) -> list[dict]:
@@ -91,9 +96,9 @@ def plan_routes(plans: tuple[str, str], cells: list) -> list[dict]:
 def compare_by_route(a: dict, b: dict, routes: list[dict], cells: list) -> str:
     """Over the cells whose route is the same in both plans, and over those whose route differs: the
     share of episodes that ended inside the cell and that went down, in A and in B."""
+    same = {c: same_route(routes[0][c], routes[1][c]) for c in cells}
     lines = []
-    for name, group in (("same route", [c for c in cells if same_route(routes[0][c], routes[1][c])]),
-                        ("other route", [c for c in cells if not same_route(routes[0][c], routes[1][c])])):
+    for name, group in (("same route", [c for c in cells if same[c]]), ("other route", [c for c in cells if not same[c]])):
         if group:
             inside, upset = ([100 * np.mean([x[c][k] for c in group]) for x in (a, b)] for k in ("inside", "upset"))
             lines.append(f"{name}: {len(group)} cells; episodes ended inside A {inside[0]:.1f}%, B {inside[1]:.1f}%; "
@@ -101,13 +106,12 @@ def compare_by_route(a: dict, b: dict, routes: list[dict], cells: list) -> str:
     return "\n".join(lines)
 
 
-def compare_routes(plans: tuple[str, str], cells: list, layout: Layout) -> str:
-    """For `cells`, the two plans' mean route length (m) and how many routes differ, in frame or waypoints."""
-    routes = plan_routes(plans, cells)
+def compare_routes(routes: list[dict], cells: list, layout: Layout) -> str:
+    """For `cells`, the two plans' (`plan_routes`) mean route length (m) and how many routes differ, in
+    frame or waypoints."""
     length = [np.mean([route_legs(layout.start, r[c].waypoints).sum() for c in cells]) for r in routes]
     frame = sum(routes[0][c].frame != routes[1][c].frame for c in cells)
-    same = sum(routes[0][c].waypoints.shape == routes[1][c].waypoints.shape
-               and np.allclose(routes[0][c].waypoints, routes[1][c].waypoints) for c in cells)
+    same = sum(same_waypoints(routes[0][c], routes[1][c]) for c in cells)
     return (f"routes A {length[0]:.2f} m, B {length[1]:.2f} m on average; {frame} walked in another frame, "
             f"{len(cells) - same} on other waypoints")
 
@@ -119,6 +123,7 @@ def main() -> None:
     common = sorted(set(a) & set(b))
     print(f"A {args.episodes[0]}: {len(a)} cells, {sum(v['arrived'] for v in a.values())} arrived; "
           f"B {args.episodes[1]}: {len(b)} cells, {sum(v['arrived'] for v in b.values())} arrived; {len(common)} in both")
+    routes = plan_routes(args.plans, common) if args.plans else None
     start_row = int(layout.cell_of(layout.start)[1])
     only = {}
     for name, win, lose in (("A", a, b), ("B", b, a)):
@@ -131,14 +136,14 @@ def main() -> None:
         if cells:
             steps = [np.mean([x[c]["steps"] for c in cells]) for x in (a, b)]
             print(f"  mean arrival step there (never: {layout.episode_length}): A {steps[0]:.0f}, B {steps[1]:.0f}"
-                  + (f"; {compare_routes(args.plans, cells, layout)}" if args.plans else ""))
+                  + (f"; {compare_routes(routes, cells, layout)}" if routes else ""))
     moved = sorted(common, key=lambda c: abs(b[c]["dem"] - a[c]["dem"]), reverse=True)[:args.top]
     print("cells whose descriptor error moved most (A -> B, m): " + ", ".join(
         f"{tuple(np.round(layout.cell_center(c), 2).tolist())} {a[c]['dem']:.2f} -> {b[c]['dem']:.2f}" for c in moved))
     dem_a, dem_b = (np.mean([x[c]["dem"] for c in common]) for x in (a, b))
     print(f"DEM over the cells in both: A {dem_a:.2f}, B {dem_b:.2f}")
-    if args.plans:
-        print(compare_by_route(a, b, plan_routes(args.plans, common), common))
+    if routes:
+        print(compare_by_route(a, b, routes, common))
     if args.figure:
         draw(layout, only, args.episodes, Path(args.figure))
         print(f"-> {args.figure}")
