@@ -340,6 +340,7 @@ class ProbeRunner:
         real = busy[~self.replaying[busy]]
         ended = self._simulate(real) if len(real) else {}
         self.step_calls += 1
+        self.env_steps += len(busy) - len(real)     # a replayed probe's recorded steps: a resumed plan counts all its probes
         self.slot_t[busy] += 1
         replayed = busy[self.replaying[busy] & (self.slot_t[busy] >= self.replay_steps[busy])]
         done = []

@@ -39,10 +39,10 @@ class Args:
         "results/ft_routes3_policy_metrics.mcap", "results/study_ft_speed10_metrics.mcap",
         "results/study_ft_speedx_metrics.mcap", "results/ft_speedx_wide_policy_metrics.mcap",
         *(f"results/study_ft_{n}_metrics.mcap" for n in ("speedx_wide2", "speedy", "speedz", "free", "height", "ct")),
-        "results/policy_metrics.mcap")
+        "results/ft_soup_policy_metrics.mcap", "results/policy_metrics.mcap")
     """the shipped policy's training: the pretraining, each fine-tune of its config's init_from chain
     (ft_progress5 ... ft_speedx_wide), the six fine-tunes of ft_speedx_wide whose weight average
-    (policy_soup.py) it was fine-tuned from, and that last fine-tune (ft_soup)"""
+    (policy_soup.py) ft_soup was fine-tuned from, ft_soup, and the last fine-tune (ft_axis)"""
     plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
     out: str = "results/search_cost.json"
 
@@ -63,6 +63,18 @@ def baseline_cost(run: Path) -> dict:
             "search_coverage": final, "reached": reach}
 
 
+def planning_cost(plan: dict, path: str) -> dict:
+    """A plan's probes (env steps, wall time) and its walks: route trials, runoff and hazard rounds, whose
+    env steps are at most their episodes times the episode length (a fall ends an episode early)."""
+    trials = plan.get("route_trials") or {}
+    walks = (trials.get("episodes", 0) + (trials.get("runoff") or {}).get("episodes", 0)
+             + (plan.get("hazard") or {}).get("episodes", 0))
+    return {"plan": path, "env_steps": plan["env_steps"], "wall_time_s": plan["wall_time_s"],
+            "walks": walks, "walk_env_steps_max": walks * plan["layout"]["episode_length"],
+            "resumed": bool(plan["args"].get("resume")), "reached_cells": plan["reached_cells"],
+            "cells": len(plan["cells"])}
+
+
 def training_cost(logs: tuple[str, ...]) -> dict:
     steps = wall = 0.0
     for log in logs:
@@ -79,9 +91,7 @@ def main() -> None:
     out = {"gcrl": {"training": training_cost(args.training_logs), "planning": {}}, "baselines": {}}
     for p in args.plans:
         plan = json.loads((ROOT / p).read_text())
-        out["gcrl"]["planning"][plan["env"]] = {"plan": p, "env_steps": plan["env_steps"],
-                                               "wall_time_s": plan["wall_time_s"], "reached_cells": plan["reached_cells"],
-                                               "cells": len(plan["cells"])}
+        out["gcrl"]["planning"][plan["env"]] = planning_cost(plan, p)
     for r in args.runs:
         out["baselines"][r] = baseline_cost(ROOT / r)
     tr = out["gcrl"]["training"]
@@ -90,12 +100,16 @@ def main() -> None:
              "re-evaluation) and the env steps / wall time at which it first reached 50%, 90% and 100% of its final "
              "value. GCRL + Dijkstra: the policy is trained once for every task (its training chain, on the open "
              "floor and then among walls, none of them the tasks' own); each task then costs one plan. All on the "
-             "same 2-core CPU.", "",
+             "same 2-core CPU. A plan's env steps are its probes' and its walks' (route trials, runoff, hazard rounds: "
+             "their episodes times the episode length, at most). A plan resumed from its journals (`--resume`) "
+             "reports the wall time of its last part only, and, if made before session 40, the env steps of the "
+             "probes that part ran.", "",
              "| method | env | env steps | wall | search coverage | 50% of it at | 90% at | 100% at |",
              "|---|---|---|---|---|---|---|---|"]
     for env, p in out["gcrl"]["planning"].items():
         lines.append(f"| GCRL + Dijkstra | {env} | {tr['env_steps'] / 1e6:.1f}M training + {p['env_steps'] / 1e6:.2f}M "
-                     f"planning | {tr['wall_time_s'] / 60:.0f} min + {p['wall_time_s']:.0f} s | "
+                     f"probes + {p['walks']:,} walks (<= {p['walk_env_steps_max'] / 1e6:.1f}M) | "
+                     f"{tr['wall_time_s'] / 60:.0f} min + {p['wall_time_s']:.0f} s{' (resumed: last part)' if p['resumed'] else ''} | "
                      f"{p['reached_cells']} of {p['cells']} cells mapped | - | - | - |")
     for c in out["baselines"].values():
         at = [f"{c['reached'][f'{f:g}']['env_steps'] / 1e6:.1f}M ({c['reached'][f'{f:g}']['wall_time_s'] / 60:.0f} min)"

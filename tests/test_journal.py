@@ -135,6 +135,7 @@ def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path
     resumed = json.loads((tmp_path / "plan.json").read_text())
     assert [c["path"] for c in resumed["cells"]] == [c["path"] for c in first["cells"]]
     assert resumed["hazard"]["walks_upset"] == h["walks_upset"]
+    assert resumed["env_steps"] == first["env_steps"] > 0      # every probe replayed, each counting its steps
     # the first round's walks recorded as all falling: a resumed run reads them back, not walks afresh
     walks = tmp_path / "j.hazard0.walks.jsonl"
     lines = walks.read_text().splitlines()
