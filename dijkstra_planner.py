@@ -654,15 +654,16 @@ def with_corner_tolerances(plans: dict[str, list[dict]], tolerances: list[float]
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
                       seed: int = ROUTE_TRIAL_SEED, progress: bool = True,
                       only: dict[str, list[int]] | None = None, journal: Path | None = None,
-                      resume: bool = False) -> dict[str, dict]:
+                      resume: bool = False) -> tuple[dict[str, dict], int]:
     """Walk each plan's route to each cell it reached (or, with `only`, to the cells {label: [cell
     index]} given) `trials` times from the start, in the plan's frame, as the evaluator does (its
     look-ahead, the final cell held to the episode's end), with the reset noise of seed stream `seed`.
     Returns {label: {stat: array (n_cells,)}} over the plan's cell list, the `WALK_STATS`: walks that
     ended inside the cell, the mean first step within `success_radius` of its centre (a walk that
     never got there counts the episode length), the mean final distance (m) to the centre, walks that
-    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked.
-    With a `journal` the walks are journaled, and with `resume` read back (`evaluate_units`)."""
+    fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked; and
+    the walks' env steps. With a `journal` the walks are journaled, and with `resume` read back
+    (`evaluate_units`, whose env steps count the replayed ones too)."""
     from eval_corrected import evaluate_routes, route_of_cell
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells)
              if c["reached"] and (only is None or i in only.get(f, ()))]
@@ -679,7 +680,7 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
         out[f]["error"][i] = np.linalg.norm(xy - layout.cell_center(r.cell), axis=1).mean()
         out[f]["upset"][i] = upset[u].sum()
         out[f]["walks"][i] = trials
-    return out
+    return out, int(res["env_steps"])
 
 
 def pool_walks(a: dict[str, dict], b: dict[str, dict]) -> dict[str, dict]:
@@ -772,18 +773,20 @@ def choose_routes(agent, layout: Layout, plans: dict[str, list[dict]], cells: li
     cells and a summary of the walks; `summary` ({label: dict}) gets each plan's chosen cells and upset
     rate."""
     t1 = time.time()
-    walks = walk_frame_routes(agent, layout, plans, trials, success_radius, seed,
-                              journal=journal_stem.with_name(f"{journal_stem.name}.walks.jsonl"), resume=resume)
+    walks, walk_steps = walk_frame_routes(agent, layout, plans, trials, success_radius, seed, resume=resume,
+                                          journal=journal_stem.with_name(f"{journal_stem.name}.walks.jsonl"))
     walk_time, runoff_summary = time.time() - t1, None
     if runoff:
         t2 = time.time()
         finalists = runoff_routes(plans, walks, runoff, score)
-        walks = pool_walks(walks, walk_frame_routes(agent, layout, plans, runoff_trials, success_radius, runoff_seed,
-                                                    only=finalists, resume=resume,
-                                                    journal=journal_stem.with_name(f"{journal_stem.name}.runoff.jsonl")))
+        runoff_walks, runoff_steps = walk_frame_routes(
+            agent, layout, plans, runoff_trials, success_radius, runoff_seed, only=finalists, resume=resume,
+            journal=journal_stem.with_name(f"{journal_stem.name}.runoff.jsonl"))
+        walks = pool_walks(walks, runoff_walks)
         runoff_summary = {"routes": runoff, "trials": runoff_trials, "seed": runoff_seed,
                           "cells": len(set().union(*finalists.values())),
-                          "episodes": sum(map(len, finalists.values())) * runoff_trials, "wall_time_s": time.time() - t2}
+                          "episodes": sum(map(len, finalists.values())) * runoff_trials, "env_steps": runoff_steps,
+                          "wall_time_s": time.time() - t2}
     cells, chosen = choose_by_route_trials(plans, walks, cells, score)
     upset_rates = plan_upset_rates(walks)
     for f, n in chosen.items():
@@ -791,6 +794,7 @@ def choose_routes(agent, layout: Layout, plans: dict[str, list[dict]], cells: li
     walked = [c["route_trials"] for c in cells if c.get("route_trials")]
     return cells, {"trials": trials, "seed": seed,
                    "episodes": int(sum(np.isfinite(w["in_cell"]).sum() for w in walks.values())) * trials,
+                   "env_steps": walk_steps,
                    "cells_ended_inside_every_walk": int(sum(w["in_cell"] == w["walks"] for w in walked)),
                    "wall_time_s": walk_time, **({"runoff": runoff_summary} if runoff_summary else {})}
 
@@ -931,7 +935,7 @@ def main() -> None:
     plans, probes, env_steps = {}, 0, 0
     hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
               "blame": args.hazard_blame, "prior": args.hazard_prior, "seed": HAZARD_SEED + args.seed,
-              "corner_tolerance": tolerances[0], "episodes": 0, "wall_time_s": 0.0, "walks_upset": {}}
+              "corner_tolerance": tolerances[0], "episodes": 0, "env_steps": 0, "wall_time_s": 0.0, "walks_upset": {}}
     neighbours = neighbour_offsets(layout.cell_size, args.neighbour_radius)
     for s, name, label in plan_keys:
         tally, penalty = {}, {}
@@ -964,6 +968,7 @@ def main() -> None:
             penalty = hazard_penalty(tally, args.hazard_cost, args.hazard_blame, neighbours, args.hazard_prior)
             hazard["walks_upset"].setdefault(label, []).append(float((res["fell"] | res["flipped"]).mean()))
             hazard["episodes"] += len(reached) * args.hazard_walks
+            hazard["env_steps"] += int(res["env_steps"])
             hazard["wall_time_s"] += time.time() - t1
     plans = with_corner_tolerances(plans, tolerances)
     cells, frame_summary = merge_frame_plans(plans)

@@ -64,13 +64,16 @@ def baseline_cost(run: Path) -> dict:
 
 
 def planning_cost(plan: dict, path: str) -> dict:
-    """A plan's probes (env steps, wall time) and its walks: route trials, runoff and hazard rounds, whose
-    env steps are at most their episodes times the episode length (a fall ends an episode early)."""
+    """A plan's probes (env steps, wall time) and its walks: route trials, runoff and hazard rounds. Plans
+    made since session 40 record the walks' env steps (`walk_env_steps_exact`); for older ones they are
+    bounded by the walks' episodes times the episode length (a fall ends an episode early)."""
     trials = plan.get("route_trials") or {}
-    walks = (trials.get("episodes", 0) + (trials.get("runoff") or {}).get("episodes", 0)
-             + (plan.get("hazard") or {}).get("episodes", 0))
-    return {"plan": path, "env_steps": plan["env_steps"], "wall_time_s": plan["wall_time_s"],
-            "walks": walks, "walk_env_steps_max": walks * plan["layout"]["episode_length"],
+    parts = [part for part in (trials, trials.get("runoff"), plan.get("hazard")) if part]
+    walks = sum(part["episodes"] for part in parts)
+    exact = all("env_steps" in part for part in parts)
+    return {"plan": path, "env_steps": plan["env_steps"], "wall_time_s": plan["wall_time_s"], "walks": walks,
+            "walk_env_steps": sum(part["env_steps"] for part in parts) if exact
+            else walks * plan["layout"]["episode_length"], "walk_env_steps_exact": exact,
             "resumed": bool(plan["args"].get("resume")), "reached_cells": plan["reached_cells"],
             "cells": len(plan["cells"])}
 
@@ -100,15 +103,15 @@ def main() -> None:
              "re-evaluation) and the env steps / wall time at which it first reached 50%, 90% and 100% of its final "
              "value. GCRL + Dijkstra: the policy is trained once for every task (its training chain, on the open "
              "floor and then among walls, none of them the tasks' own); each task then costs one plan. All on the "
-             "same 2-core CPU. A plan's env steps are its probes' and its walks' (route trials, runoff, hazard rounds: "
-             "their episodes times the episode length, at most). A plan resumed from its journals (`--resume`) "
+             "same 2-core CPU. A plan's env steps are its probes' and its walks' (route trials, runoff, hazard rounds; "
+             "for plans made before session 40, \"<=\": their episodes times the episode length). A plan resumed from its journals (`--resume`) "
              "reports the wall time of its last part only, and, if made before session 40, the env steps of the "
              "probes that part ran.", "",
              "| method | env | env steps | wall | search coverage | 50% of it at | 90% at | 100% at |",
              "|---|---|---|---|---|---|---|---|"]
     for env, p in out["gcrl"]["planning"].items():
         lines.append(f"| GCRL + Dijkstra | {env} | {tr['env_steps'] / 1e6:.1f}M training + {p['env_steps'] / 1e6:.2f}M "
-                     f"probes + {p['walks']:,} walks (<= {p['walk_env_steps_max'] / 1e6:.1f}M) | "
+                     f"probes + {p['walks']:,} walks ({'' if p['walk_env_steps_exact'] else '<= '}{p['walk_env_steps'] / 1e6:.1f}M) | "
                      f"{tr['wall_time_s'] / 60:.0f} min + {p['wall_time_s']:.0f} s{' (resumed: last part)' if p['resumed'] else ''} | "
                      f"{p['reached_cells']} of {p['cells']} cells mapped | - | - | - |")
     for c in out["baselines"].values():

@@ -98,6 +98,15 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     first = json.loads((tmp_path / "plan.json").read_text())
     walks = tmp_path / "j.walks.jsonl"
     assert walks.exists() and (tmp_path / "j.runoff.jsonl").exists()
+    trials, runoff = first["route_trials"], first["route_trials"]["runoff"]
+    for part in (trials, runoff):                # a walk runs to the episode's end unless the ant falls
+        assert 0 < part["env_steps"] <= part["episodes"] * 250 or part["episodes"] == 0
+    r = _cli("bench/search_cost.py", "--plans", str(tmp_path / "plan.json"), "--training-logs",
+             "results/policy_metrics.mcap", "--out", str(tmp_path / "cost.json"))
+    assert r.returncode == 0, r.stderr
+    cost = json.loads((tmp_path / "cost.json").read_text())["gcrl"]["planning"]["ant_trap"]
+    assert cost["walk_env_steps_exact"] and cost["walk_env_steps"] == trials["env_steps"] + runoff["env_steps"]
+    assert cost["walks"] == trials["episodes"] + runoff["episodes"]
     # every walk recorded as ending far outside: the resumed plan must show those, not fresh walks
     lines = walks.read_text().splitlines()
     recs = [json.loads(x) for x in lines[1:]]
@@ -136,6 +145,7 @@ def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path
     assert [c["path"] for c in resumed["cells"]] == [c["path"] for c in first["cells"]]
     assert resumed["hazard"]["walks_upset"] == h["walks_upset"]
     assert resumed["env_steps"] == first["env_steps"] > 0      # every probe replayed, each counting its steps
+    assert 0 < h["env_steps"] <= h["episodes"] * 250 and resumed["hazard"]["env_steps"] == h["env_steps"]
     # the first round's walks recorded as all falling: a resumed run reads them back, not walks afresh
     walks = tmp_path / "j.hazard0.walks.jsonl"
     lines = walks.read_text().splitlines()
