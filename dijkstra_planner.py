@@ -340,7 +340,8 @@ class ProbeRunner:
         real = busy[~self.replaying[busy]]
         ended = self._simulate(real) if len(real) else {}
         self.step_calls += 1
-        self.env_steps += len(busy) - len(real)     # a replayed probe's recorded steps: a resumed plan counts all its probes
+        # a replayed probe's recorded steps count too, so a resumed plan reports all its probes
+        self.env_steps += len(busy) - len(real)
         self.slot_t[busy] += 1
         replayed = busy[self.replaying[busy] & (self.slot_t[busy] >= self.replay_steps[busy])]
         done = []

@@ -99,8 +99,9 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     walks = tmp_path / "j.walks.jsonl"
     assert walks.exists() and (tmp_path / "j.runoff.jsonl").exists()
     trials, runoff = first["route_trials"], first["route_trials"]["runoff"]
-    for part in (trials, runoff):                # a walk runs to the episode's end unless the ant falls
-        assert 0 < part["env_steps"] <= part["episodes"] * 250 or part["episodes"] == 0
+    assert trials["episodes"] > 0                # a walk runs to the episode's end unless the ant falls
+    for part in (trials, runoff):
+        assert 0 < part["env_steps"] <= part["episodes"] * 250 or part["episodes"] == part["env_steps"] == 0
     r = _cli("bench/search_cost.py", "--plans", str(tmp_path / "plan.json"), "--training-logs",
              "results/policy_metrics.mcap", "--out", str(tmp_path / "cost.json"))
     assert r.returncode == 0, r.stderr
