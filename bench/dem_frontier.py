@@ -12,7 +12,10 @@ uses): the share of walks that ended inside the cell, and their mean arrival ste
 arrived counts the episode length). A last row, a what-if and not a score, leaves out the episodes
 that fell or ended on the ant's back (each cell's mean over its other episodes): what a policy that
 never turned over would give with the same routes. Writes a JSON of the rows and a PNG of coverage
-against DEM with the paper's point (`--out`, `--png`). The episodes are journaled (`--journal`; `--resume`).
+against DEM with the paper's point (`--out`, `--png`). The episodes are journaled (`--journal`; `--resume`),
+or read from a saved evaluation of the same plan (`--episodes`, an `eval_corrected.py --episodes-out` file):
+
+    python bench/dem_frontier.py --episodes results/trap_study/ft_axis_plan_evals50_episodes.npz
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.compare_episodes import load_episodes  # noqa: E402
 from envs import UserError, run_cli  # noqa: E402
 from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,  # noqa: E402
                             routes_from_plan, subset_metrics, walked_routes)
@@ -51,6 +55,9 @@ class Args:
     journal: str | None = None
     """default runs/dem_frontier_<env>.journal.jsonl"""
     resume: bool = False
+    episodes: str | None = None
+    """score the episodes of this `eval_corrected.py --episodes-out` file of the plan instead of running them
+    (seconds, not minutes); --num-evals and --seed are then the file's"""
     out: str = "bench/results/dem_frontier.json"
     png: str | None = None
     """default: --out with .png"""
@@ -84,6 +91,17 @@ def without_upsets(layout, cells: list, res: dict, aggregate: str) -> dict:
     return corrected_metrics(layout, [cells[u] for u in units], sub, aggregate)[0]
 
 
+def saved_episodes(path: str, cells: list[tuple[int, int]], plan_path: str) -> dict[str, np.ndarray]:
+    """The per-episode arrays (U, N[, 2]) of an `--episodes-out` file, checked to be of the plan's cells in its order."""
+    ep = load_episodes(path)
+    saved = [tuple(c) for c in ep.pop("cells").tolist()]
+    if saved != cells:
+        raise UserError(f"'{path}' holds {len(saved)} cells, not the {len(cells)} reached cells of '{plan_path}' "
+                        "in their order: give the episodes of an evaluation of that plan")
+    ep.pop("targets", None)
+    return ep
+
+
 def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -111,10 +129,15 @@ def main() -> None:
     if walked_routes(p.plan) is None:
         raise UserError(f"'{args.plan}' has no planner walks: make it with dijkstra_planner.py --route-trials")
     routes = routes_from_plan(p.plan)
-    journal = Path(args.journal or f"runs/dem_frontier_{p.layout.name}.journal.jsonl")
-    res = evaluate_routes(p.agent, p.layout, routes, args.num_evals, success_radius=p.success_radius,
-                          seed=args.seed, journal=journal, resume=args.resume)
     cells = [r.cell for r in routes]
+    if args.episodes:
+        res = saved_episodes(args.episodes, cells, args.plan)
+        num_evals, seed = res["fell"].shape[1], None     # the file's; it does not record its seed
+    else:
+        journal = Path(args.journal or f"runs/dem_frontier_{p.layout.name}.journal.jsonl")
+        res = evaluate_routes(p.agent, p.layout, routes, args.num_evals, success_radius=p.success_radius,
+                              seed=args.seed, journal=journal, resume=args.resume)
+        num_evals, seed = args.num_evals, args.seed
     scored = {label: subset_metrics(p.layout, cells, res, keep, args.aggregate)
               for label, keep in subsets(p.plan, args.inside_shares, args.arrival_steps).items()}
     scored["what-if: episodes that fell or turned over left out"] = without_upsets(p.layout, cells, res, args.aggregate)
@@ -124,12 +147,13 @@ def main() -> None:
     paper = PAPER_TABLE.get(p.layout.name, {}).get(METHOD)
     out = Path(args.out)
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(
-        {"plan": args.plan, "ckpt": p.ckpt, "env": p.layout.name, "num_evals": args.num_evals, "seed": args.seed,
+        {"plan": args.plan, "ckpt": p.ckpt, "env": p.layout.name, "num_evals": num_evals, "seed": seed,
+         "episodes": args.episodes,
          "aggregate": args.aggregate,
          "paper": {"coverage": paper[1] / 100, "dem": paper[3]} if paper else None, "rows": rows}, indent=2) + "\n"))
     png = Path(args.png or out.with_suffix(".png"))
     if paper:
-        plot(rows, paper, f"{p.layout.name}: {args.plan}, {args.num_evals} evaluations per cell, {args.aggregate}", png)
+        plot(rows, paper, f"{p.layout.name}: {args.plan}, {num_evals} evaluations per cell, {args.aggregate}", png)
     print(f"-> {out}" + (f", {png}" if paper else ""))
 
 

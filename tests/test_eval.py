@@ -626,3 +626,26 @@ def test_upset_places_cli_prints_its_tables_and_stops_quietly_on_a_closed_pipe(t
     p.stdout.close()                    # the reader is gone before the first line (`| head -0`)
     err = p.stderr.read()
     assert p.wait(timeout=120) == 141 and "Traceback" not in err
+
+
+def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table(tmp_path):
+    """The shipped trap plan's committed 50-evaluation episodes, scored by `bench/dem_frontier.py --episodes`:
+    no simulation, and the every-cell row is the table's row; the episodes of another plan (the maze's) are refused."""
+    episodes = "results/trap_study/ft_axis_plan_evals50_episodes.npz"
+    r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes", episodes,
+             "--out", str(tmp_path / "f.json"))
+    assert r.returncode == 0, r.stderr
+    out = json.loads((tmp_path / "f.json").read_text())
+    table = json.loads((ROOT / "results/trap_study/ft_axis_plan_evals50.json").read_text())["ant_trap"][ec.METHOD]
+    rows = {row["subset"]: row for row in out["rows"]}
+    every = rows["every mapped cell (the table's row)"]
+    assert every["coverage"] == table["coverage"] and every["dem"] == pytest.approx(table["dem"])
+    assert out["num_evals"] == 50 and out["episodes"] == episodes
+    # fewer cells, each walked in by the planner more often: the DEM falls
+    kept = [rows[k] for k in ("walks ended inside at least once (walked cells)", "walks ended inside >= 100%")]
+    assert every["evaluated_cells"] > kept[0]["evaluated_cells"] > kept[1]["evaluated_cells"]
+    assert every["dem"] > kept[0]["dem"] > kept[1]["dem"]
+    assert (tmp_path / "f.png").stat().st_size > 1000
+    r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes",
+             "results/planner_study/ft_axis_plan_ant_maze_evals5_episodes.npz", "--out", str(tmp_path / "g.json"))
+    assert r.returncode != 0 and "Traceback" not in r.stderr and "reached cells of" in r.stderr
