@@ -1,8 +1,10 @@
 """Evaluator throughput: episodes/s and env steps/s of evaluate_routes against the physics ceiling.
 
-    python bench/bench_eval.py [--routes 200 --evals 2]
+    python bench/bench_eval.py [--routes N --evals 4]
 
-Routes are taken from results/plan_ant_trap.json; the ceiling is measured in the same run
+Routes are taken from results/plan_ant_trap.json, all of them by default: the table's workload, where the
+batch of 256 sims stays full, rather than a few hundred episodes whose last partial batch leaves most sims
+idle (200 routes x 2 measured 0.56-0.60 where all 987 x 4 measured 0.71, session 41). The ceiling is measured in the same run
 (`AntGoalVectorEnv`, 256 envs, 2 threads, random actions), just before and just after the
 evaluation, and the fraction is taken of their mean (`bench_planner.between_ceilings`). Writes bench/results/bench_eval.json.
 """
@@ -26,8 +28,8 @@ from policy import atomic_write  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"))
-    ap.add_argument("--routes", type=int, default=200)
-    ap.add_argument("--evals", type=int, default=2)
+    ap.add_argument("--routes", type=int, default=None, help="the plan's first N routes (default: all)")
+    ap.add_argument("--evals", type=int, default=4)
     ap.add_argument("--seconds", type=float, default=3.0)
     a = ap.parse_args()
     torch.set_num_threads(1)
