@@ -528,7 +528,7 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
 
 
 def test_episode_metrics_of_the_first_evaluations_are_those_of_a_shorter_run(tmp_path):
-    from bench.episode_metrics import episode_metrics
+    from bench.episode_metrics import episode_metrics, eval_counts
     layout = load_layout("ant_trap")
     cells = [(3, 4), (20, 5)]
     targets = np.array([layout.cell_center(c) for c in cells])
@@ -546,6 +546,15 @@ def test_episode_metrics_of_the_first_evaluations_are_those_of_a_shorter_run(tmp
     assert r.returncode == 0 and "(1 evals): coverage" in r.stdout and "upsets 0 (0.00%)" in r.stdout, r.stderr
     r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "4")
     assert r.returncode == 2 and "--first-evals must be within 1..3" in r.stderr and "Traceback" not in r.stderr
+    # the median of a cell's 3 end points is one of the two 1 m off: the DEM, a mean of distances, stays
+    median = episode_metrics(dict(np.load(tmp_path / "a.npz")), layout, aggregate="median")
+    assert median["dem"] == pytest.approx(every["dem"]) and median["filled_cells"] == 2
+    assert eval_counts(3) == [1, 2, 3] and eval_counts(50) == [1, 2, 3, 5, 10, 20, 30, 40, 50]
+    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--figure", str(tmp_path / "k.png"))
+    assert r.returncode == 0, r.stderr
+    # at K = 1 both cells hold their first episode, on its centre: 2 of 1024 cells, DEM 0
+    assert "  mean   1: 0.20% / 0.000, 2: 0.20% / 0.500, 3: 0.20% / 0.667" in r.stdout, r.stdout
+    assert (tmp_path / "k.png").stat().st_size > 1000
 
 
 def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg():
