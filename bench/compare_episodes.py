@@ -60,6 +60,17 @@ def load_episodes(path: str) -> dict[str, np.ndarray]:
     return out
 
 
+def plan_episodes(path: str, cells: list[tuple[int, int]], plan_path: str) -> dict[str, np.ndarray]:
+    """`load_episodes` of an evaluation of the plan at `plan_path`, whose evaluated cells are `cells` (its
+    routes' cells, in their order); any other file is refused."""
+    ep = load_episodes(path)
+    saved = [tuple(c) for c in ep["cells"].tolist()]
+    if saved != list(cells):
+        raise UserError(f"'{path}' holds {len(saved)} cells, not the {len(cells)} reached cells of '{plan_path}' "
+                        "in their order: give the episodes of an evaluation of that plan")
+    return ep
+
+
 def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int], dict]:
     """Per evaluated cell: arrived (bool), dem (m), upset and inside (shares of its episodes: went down,
     ended inside the cell), steps (mean arrival step)."""

@@ -32,7 +32,7 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.compare_episodes import load_episodes  # noqa: E402
+from bench.compare_episodes import plan_episodes  # noqa: E402
 from envs import UserError, run_cli  # noqa: E402
 from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,  # noqa: E402
                             routes_from_plan, subset_metrics, walked_routes)
@@ -91,17 +91,6 @@ def without_upsets(layout, cells: list, res: dict, aggregate: str) -> dict:
     return corrected_metrics(layout, [cells[u] for u in units], sub, aggregate)[0]
 
 
-def saved_episodes(path: str, cells: list[tuple[int, int]], plan_path: str) -> dict[str, np.ndarray]:
-    """The per-episode arrays (U, N[, 2]) of an `--episodes-out` file, checked to be of the plan's cells in its order."""
-    ep = load_episodes(path)
-    saved = [tuple(c) for c in ep.pop("cells").tolist()]
-    if saved != cells:
-        raise UserError(f"'{path}' holds {len(saved)} cells, not the {len(cells)} reached cells of '{plan_path}' "
-                        "in their order: give the episodes of an evaluation of that plan")
-    ep.pop("targets", None)
-    return ep
-
-
 def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -131,7 +120,7 @@ def main() -> None:
     routes = routes_from_plan(p.plan)
     cells = [r.cell for r in routes]
     if args.episodes:
-        res = saved_episodes(args.episodes, cells, args.plan)
+        res = plan_episodes(args.episodes, cells, args.plan)
         num_evals, seed = res["fell"].shape[1], None     # the file's; it does not record its seed
     else:
         journal = Path(args.journal or f"runs/dem_frontier_{p.layout.name}.journal.jsonl")

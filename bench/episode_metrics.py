@@ -102,21 +102,23 @@ def main() -> None:
         ep = load_episodes(path)
         m = episode_metrics(ep, layout, args.first_evals, args.aggregate)
         share = 100 * m["upsets"] / (m["evaluated_cells"] * m["evals"])
-        # a cell is arrived at in at least half of its episodes: some episodes may arrive where no cell does
-        arrived = ("none arrived" if m["median_arrival_step"] is None else
-                   ("no arrived cells" if m["dem_arrived_cells"] is None else f"arrived cells' DEM {m['dem_arrived_cells']:.3f}")
-                   + f", median arrival step {m['median_arrival_step']:.0f}")
+        if m["median_arrival_step"] is None:
+            arrived = "none arrived"
+        else:      # a cell is arrived at in at least half of its episodes: episodes may arrive where no cell does
+            cells = "no arrived cells" if m["dem_arrived_cells"] is None else f"arrived cells' DEM {m['dem_arrived_cells']:.3f}"
+            arrived = f"{cells}, median arrival step {m['median_arrival_step']:.0f}"
         print(f"{path} ({m['evals']} evals): coverage {100 * m['coverage']:.2f}% ({m['filled_cells']}), "
               f"DEM {m['dem']:.3f}, upsets {m['upsets']} ({share:.2f}%), arrival {100 * m['arrival_rate']:.2f}%, {arrived}")
         if args.figure:
-            curves[Path(path).stem] = {agg: [episode_metrics(ep, layout, k, agg) for k in eval_counts(ep["fell"].shape[1])]
-                                       for agg in ("mean", "median")}
-            for agg, rows in curves[Path(path).stem].items():
+            ks = eval_counts(ep["fell"].shape[1])
+            curve = curves[Path(path).stem] = {agg: [episode_metrics(ep, layout, k, agg) for k in ks]
+                                               for agg in ("mean", "median")}
+            for agg, rows in curve.items():
                 print(f"  {agg:6s} " + ", ".join(f"{r['evals']}: {100 * r['coverage']:.2f}% / {r['dem']:.3f}" for r in rows))
     if args.figure:
-        plot_curves(curves, PAPER_TABLE.get(layout.name, {}).get(METHOD), f"{layout.name}: corrected coverage and DEM against the evaluations per cell", Path(args.figure))
+        title = f"{layout.name}: corrected coverage and DEM against the evaluations per cell"
+        plot_curves(curves, PAPER_TABLE.get(layout.name, {}).get(METHOD), title, Path(args.figure))
         print(f"-> {args.figure}")
-
 
 if __name__ == "__main__":
     run_cli(main)

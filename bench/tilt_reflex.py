@@ -29,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 import eval_corrected as ec  # noqa: E402
+from bench.compare_episodes import plan_episodes  # noqa: E402
 from envs import ACT_DIM, UserError, run_cli  # noqa: E402
 from envs.reward import torso_up  # noqa: E402
 from policy import atomic_write  # noqa: E402
@@ -104,9 +105,7 @@ def main() -> None:
     variants = [(v, *parse_variant(v)) for v in dict.fromkeys(args.variants + args.first_eval)]
     plan = ec.open_plan(args.plan)
     routes = ec.routes_from_plan(plan.plan)
-    ep = np.load(args.episodes)
-    if len(ep["cells"]) != len(routes) or not np.array_equal(ep["cells"], [r.cell for r in routes]):
-        raise UserError(f"{args.episodes} holds {len(ep['cells'])} cells that are not {args.plan}'s routes")
+    ep = plan_episodes(args.episodes, [r.cell for r in routes], args.plan)
     upset = went_down(ep)
     units, evals = np.nonzero(upset)
     replayed = [routes[u] for u in units]
