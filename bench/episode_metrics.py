@@ -5,7 +5,8 @@ seeds (environment k of a cell has the same reset noise whatever --num-evals was
     python bench/episode_metrics.py --env ant_maze --first-evals 2 --episodes A.npz B.npz
     python bench/episode_metrics.py --env ant_maze --episodes A.npz --figure runs/evals.png   # against K
 
-Per file: coverage (filled cells), DEM (m), upset episodes (fell or on its back), the share of episodes
+Per file: coverage (filled cells), DEM (m), upset episodes (fell or on its back) and the cells they are in,
+the what-if of `bench/dem_frontier.py` (each cell scored without its upset episodes), the share of episodes
 that came within the success radius of their target (arrival), the arrived cells' DEM and the median
 arrival step of those that did. `--figure` draws each file's coverage and DEM against the number of
 evaluations per cell, its first K for K = 1, 2, 3, 5, 10, 20, ... up to all, with the mean and the median
@@ -25,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.compare_episodes import KEYS, load_episodes  # noqa: E402
+from bench.dem_frontier import without_upsets  # noqa: E402
 from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
 from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics  # noqa: E402
 from policy import atomic_write  # noqa: E402
@@ -57,7 +59,8 @@ def episode_metrics(ep: dict[str, np.ndarray], layout: Layout, first_evals: int 
     res = {name: ep[name][:, :k] for name in PER_EPISODE}
     metrics = corrected_metrics(layout, [tuple(c) for c in ep["cells"].tolist()], res, aggregate)[0]
     arrival = res["arrival"][res["arrival"] >= 0]
-    return {**metrics, "evals": k, "upsets": int((res["fell"] | res["flipped"]).sum()),
+    upset = res["fell"] | res["flipped"]
+    return {**metrics, "evals": k, "upsets": int(upset.sum()), "upset_cells": int(upset.any(axis=1).sum()),
             "median_arrival_step": float(np.median(arrival)) if arrival.size else None}
 
 
@@ -107,8 +110,13 @@ def main() -> None:
         else:      # a cell is arrived at in at least half of its episodes: episodes may arrive where no cell does
             cells = "no arrived cells" if m["dem_arrived_cells"] is None else f"arrived cells' DEM {m['dem_arrived_cells']:.3f}"
             arrived = f"{cells}, median arrival step {m['median_arrival_step']:.0f}"
-        print(f"{path} ({m['evals']} evals): coverage {100 * m['coverage']:.2f}% ({m['filled_cells']}), "
-              f"DEM {m['dem']:.3f}, upsets {m['upsets']} ({share:.2f}%), arrival {100 * m['arrival_rate']:.2f}%, {arrived}")
+        k = m["evals"]
+        what_if = without_upsets(layout, [tuple(c) for c in ep["cells"].tolist()],
+                                 {name: ep[name][:, :k] for name in PER_EPISODE}, args.aggregate)
+        print(f"{path} ({k} evals): coverage {100 * m['coverage']:.2f}% ({m['filled_cells']}), "
+              f"DEM {m['dem']:.3f}, upsets {m['upsets']} ({share:.2f}%) in {m['upset_cells']} cells, "
+              f"arrival {100 * m['arrival_rate']:.2f}%, {arrived}; what-if, each cell without its upset episodes: "
+              f"coverage {100 * what_if['coverage']:.2f}% ({what_if['filled_cells']}), DEM {what_if['dem']:.3f}")
         if args.figure:
             ks = eval_counts(ep["fell"].shape[1])
             curve = curves[Path(path).stem] = {agg: [episode_metrics(ep, layout, k, agg) for k in ks]

@@ -552,6 +552,8 @@ def test_episode_metrics_of_the_first_evaluations_are_those_of_a_shorter_run(tmp
     assert eval_counts(3) == [1, 2, 3] and eval_counts(50) == [1, 2, 3, 5, 10, 20, 30, 40, 50]
     r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--figure", str(tmp_path / "k.png"))
     assert r.returncode == 0, r.stderr
+    # 4 upset episodes in both cells; without them each cell keeps its first episode, on its centre
+    assert "upsets 4 (66.67%) in 2 cells" in r.stdout and "upset episodes: coverage 0.20% (2), DEM 0.000" in r.stdout
     # at K = 1 both cells hold their first episode, on its centre: 2 of 1024 cells, DEM 0
     assert "  mean   1: 0.20% / 0.000, 2: 0.20% / 0.500, 3: 0.20% / 0.667" in r.stdout, r.stdout
     assert (tmp_path / "k.png").stat().st_size > 1000
