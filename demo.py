@@ -2,6 +2,7 @@
 
 Writes to runs/demo/ (never over the committed results/). The full table: `make reproduce`.
 """
+import argparse
 import subprocess
 import sys
 from pathlib import Path
@@ -17,6 +18,7 @@ def run(*cmd: str) -> None:
 
 
 if __name__ == "__main__":
+    argparse.ArgumentParser(description=__doc__.split("\n\n")[0]).parse_args()   # --help, and no stray flags
     OUT.mkdir(parents=True, exist_ok=True)
     if not CKPT.exists():
         print(f"{CKPT} is not there yet: running a short training demo instead")

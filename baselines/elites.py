@@ -399,6 +399,22 @@ class QDRun:
                  "wall_time_s": time.time() - self._t0, "rng_json": json.dumps(rngs)}
         atomic_write(self.state_path, lambda tmp: torch.save(state, tmp))
 
+    def loop(self, iterate) -> None:
+        """Call `iterate()` (one ask-evaluate-tell iteration) until the env-step budget is spent, then
+        save; Ctrl-C saves too, and the run goes on with --resume."""
+        try:
+            while not self.done:
+                iterate()
+            self.save()
+        except KeyboardInterrupt:
+            self.save()
+            print(f"\ninterrupted: checkpoint saved, continue with --run-name {self.dir.name} --resume")
+        finally:
+            self.close()
+        s = self.archive.stats
+        print(f"{self.method} on {self.layout.name}: {self.iteration} iterations, {self.env_steps:,} env steps, "
+              f"coverage {100 * float(s.coverage):.2f}% ({s.num_elites} elites) -> {self.archive_path}")
+
     def close(self) -> None:
         self.bar.close()
         self.log.close()

@@ -31,19 +31,11 @@ METHOD = "MAP-Elites"
 def main() -> None:
     args = tyro.cli(QDArgs, description=__doc__.split("\n\n")[0])
     run = QDRun(METHOD, args)
-    try:
-        while not run.done:
-            offspring = run.emitter.ask()
-            run.tell(offspring, run.evaluate(offspring))
-        run.save()
-    except KeyboardInterrupt:
-        run.save()
-        print(f"\ninterrupted: checkpoint saved, continue with --run-name {run.dir.name} --resume")
-    finally:
-        run.close()
-    s = run.archive.stats
-    print(f"{METHOD} on {run.layout.name}: {run.iteration} iterations, {run.env_steps:,} env steps, "
-          f"coverage {100 * float(s.coverage):.2f}% ({s.num_elites} elites) -> {run.archive_path}")
+
+    def iterate() -> None:
+        offspring = run.emitter.ask()
+        run.tell(offspring, run.evaluate(offspring))
+    run.loop(iterate)
 
 
 if __name__ == "__main__":

@@ -208,28 +208,20 @@ def main() -> None:
         td3.load(run.state)
         buffer.load(run.state)
     run.extra_state = lambda: td3.state() | buffer.state()
-    try:
-        while not run.done:
-            extra = {}
-            if run.archive.empty:
-                offspring = run.emitter.ask()        # the random initial networks
-            else:
-                extra = td3.train(buffer)
-                parents = run.archive.sample_elites(args.num_pg - 1)["solution"]
-                offspring = np.concatenate([run.emitter.ask(), td3.pg_variation(parents, buffer),
-                                            td3.actor.detach().numpy()])
-            res = run.evaluate(offspring, transitions=True)
-            buffer.add(res)
-            run.tell(offspring, res, extra)
-        run.save()
-    except KeyboardInterrupt:
-        run.save()
-        print(f"\ninterrupted: checkpoint saved, continue with --run-name {run.dir.name} --resume")
-    finally:
-        run.close()
-    s = run.archive.stats
-    print(f"{METHOD} on {run.layout.name}: {run.iteration} iterations, {run.env_steps:,} env steps, "
-          f"coverage {100 * float(s.coverage):.2f}% ({s.num_elites} elites) -> {run.archive_path}")
+
+    def iterate() -> None:
+        extra = {}
+        if run.archive.empty:
+            offspring = run.emitter.ask()        # the random initial networks
+        else:
+            extra = td3.train(buffer)
+            parents = run.archive.sample_elites(args.num_pg - 1)["solution"]
+            offspring = np.concatenate([run.emitter.ask(), td3.pg_variation(parents, buffer),
+                                        td3.actor.detach().numpy()])
+        res = run.evaluate(offspring, transitions=True)
+        buffer.add(res)
+        run.tell(offspring, res, extra)
+    run.loop(iterate)
 
 
 if __name__ == "__main__":
