@@ -5,7 +5,7 @@ Eq. 1 of the paper, with d = ||p_rel|| the distance to the goal:
     r = c_g * (1[d >= 1] d^2 + 1[d < 1] d) + c_a ||a||^2 + c_R (|R_x| + |R_y|) + c_w ||w|| + c_alive r_alive
 
 The coefficients are not published; ours are in `RewardConfig` below (the one place they live).
-Two shaping terms are added on top of Eq. 1 (README, "Reward"): `progress`, the velocity toward the
+Two shaping terms are added on top of Eq. 1 (README, "Training reward"): `progress`, the velocity toward the
 goal (m/s), and `success`, a bonus on the step the goal is reached. Without them goal reaching did
 not improve over a random policy in 12.5M steps (shared REFERENCE, section 2); set both
 coefficients to 0 to train on Eq. 1 alone. A third, `wall_contact` (off by default), charges every
