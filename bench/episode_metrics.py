@@ -48,16 +48,23 @@ class Args:
     """PNG of coverage and DEM against the evaluations per cell (first K), mean and median, one line per file"""
 
 
-def episode_metrics(ep: dict[str, np.ndarray], layout: Layout, first_evals: int | None = None,
-                    aggregate: str = "mean") -> dict:
-    """`corrected_metrics` of saved episodes (each array (U, N[, 2])), cut to their first `first_evals`
-    evaluations, with the count of upset episodes and the median arrival step of those that arrived."""
+def first_evals_of(ep: dict[str, np.ndarray], first_evals: int | None = None) -> tuple[list[tuple[int, int]], dict]:
+    """The cells of saved episodes and their per-episode arrays (each (U, K[, 2])) cut to the first
+    `first_evals` evaluations of each cell (all of them: None)."""
     n = ep["fell"].shape[1]
     k = n if first_evals is None else int(first_evals)
     if not 1 <= k <= n:
         raise UserError(f"--first-evals must be within 1..{n} (the episodes per cell saved), got {k}")
-    res = {name: ep[name][:, :k] for name in PER_EPISODE}
-    metrics = corrected_metrics(layout, [tuple(c) for c in ep["cells"].tolist()], res, aggregate)[0]
+    return [tuple(c) for c in ep["cells"].tolist()], {name: ep[name][:, :k] for name in PER_EPISODE}
+
+
+def episode_metrics(ep: dict[str, np.ndarray], layout: Layout, first_evals: int | None = None,
+                    aggregate: str = "mean") -> dict:
+    """`corrected_metrics` of saved episodes (each array (U, N[, 2])), cut to their first `first_evals`
+    evaluations, with the count of upset episodes and the median arrival step of those that arrived."""
+    cells, res = first_evals_of(ep, first_evals)
+    k = res["fell"].shape[1]
+    metrics = corrected_metrics(layout, cells, res, aggregate)[0]
     arrival = res["arrival"][res["arrival"] >= 0]
     upset = res["fell"] | res["flipped"]
     return {**metrics, "evals": k, "upsets": int(upset.sum()), "upset_cells": int(upset.any(axis=1).sum()),
@@ -110,10 +117,8 @@ def main() -> None:
         else:      # a cell is arrived at in at least half of its episodes: episodes may arrive where no cell does
             cells = "no arrived cells" if m["dem_arrived_cells"] is None else f"arrived cells' DEM {m['dem_arrived_cells']:.3f}"
             arrived = f"{cells}, median arrival step {m['median_arrival_step']:.0f}"
-        k = m["evals"]
-        what_if = without_upsets(layout, [tuple(c) for c in ep["cells"].tolist()],
-                                 {name: ep[name][:, :k] for name in PER_EPISODE}, args.aggregate)
-        print(f"{path} ({k} evals): coverage {100 * m['coverage']:.2f}% ({m['filled_cells']}), "
+        what_if = without_upsets(layout, *first_evals_of(ep, args.first_evals), args.aggregate)
+        print(f"{path} ({m['evals']} evals): coverage {100 * m['coverage']:.2f}% ({m['filled_cells']}), "
               f"DEM {m['dem']:.3f}, upsets {m['upsets']} ({share:.2f}%) in {m['upset_cells']} cells, "
               f"arrival {100 * m['arrival_rate']:.2f}%, {arrived}; what-if, each cell without its upset episodes: "
               f"coverage {100 * what_if['coverage']:.2f}% ({what_if['filled_cells']}), DEM {what_if['dem']:.3f}")
