@@ -6,9 +6,10 @@ STAMP := $(VENV)/.installed
 
 .PHONY: demo test bench report reproduce baselines install clean
 
-$(STAMP): requirements.txt
+$(STAMP): requirements.txt pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q -r requirements.txt
+	$(BIN)/pip install -q -e . --no-deps   # the repository's modules importable from anywhere (bench/, tests/)
 	touch $(STAMP)
 
 install: $(STAMP)
