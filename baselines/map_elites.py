@@ -16,14 +16,10 @@ Writes runs/<run-name>/: archive.safetensors (elites, weights only), state.pt, m
 """
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from baselines.elites import QDArgs, QDRun  # noqa: E402
-from envs import run_cli  # noqa: E402
+from baselines.elites import QDArgs, QDRun
+from envs import run_cli
 
 METHOD = "MAP-Elites"
 

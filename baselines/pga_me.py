@@ -23,18 +23,15 @@ per offspring 10 [100], PG minibatch 64 [256], offspring per iteration 128 [100-
 from __future__ import annotations
 
 import copy
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn as nn
 import tyro
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from baselines.elites import POLICY_OBS_DIM, MLPPolicies, QDArgs, QDRun  # noqa: E402
-from envs import ACT_DIM, UserError, run_cli  # noqa: E402
+from baselines.elites import POLICY_OBS_DIM, MLPPolicies, QDArgs, QDRun
+from envs import ACT_DIM, UserError, run_cli
 
 METHOD = "PGA-ME"
 

@@ -14,20 +14,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from baselines.elites import MLPPolicies, evaluate_policies, make_lanes
+from bench.bench_planner import ceilings
+from envs import AntGoalSims, load_layout
+from policy import atomic_write
 
-from baselines.elites import MLPPolicies, evaluate_policies, make_lanes  # noqa: E402
-from bench.bench_planner import ceilings  # noqa: E402
-from envs import AntGoalSims, load_layout  # noqa: E402
-from policy import atomic_write  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

@@ -31,7 +31,6 @@ import numpy as np
 from mujoco import rollout
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))  # run as a script from anywhere: `envs` lives at the repository root
 
 from envs import ACT_DIM, AntGoalEnv, AntGoalVectorEnv, load_layout, run_cli  # noqa: E402
 from envs.errors import UserError  # noqa: E402

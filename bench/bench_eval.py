@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench.bench_planner import between_ceilings
+from eval_corrected import evaluate_routes, open_plan, routes_from_plan
+from policy import atomic_write
 
-from bench.bench_planner import between_ceilings  # noqa: E402
-from eval_corrected import evaluate_routes, open_plan, routes_from_plan  # noqa: E402
-from policy import atomic_write  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

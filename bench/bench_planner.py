@@ -14,20 +14,18 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench.bench_env import native_stepper, raw_stepper, timed
+import dijkstra_planner as dp
+from envs import AntGoalSims, load_layout
+from policy import atomic_write, load_policy
 
-from bench.bench_env import native_stepper, raw_stepper, timed  # noqa: E402
-import dijkstra_planner as dp  # noqa: E402
-from envs import AntGoalSims, load_layout  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def ceilings(layout, seconds: float) -> dict:

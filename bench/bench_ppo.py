@@ -49,7 +49,6 @@ import torch
 import tyro
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 import ppo_goal  # noqa: E402
 from bench.bench_env import native_stepper, timed  # noqa: E402

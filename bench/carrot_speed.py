@@ -13,7 +13,6 @@ Writes bench/results/carrot_speed.json.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,11 +20,10 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from envs import AntGoalSims, load_layout, run_cli
+from policy import atomic_write, load_policy
 
-from envs import AntGoalSims, load_layout, run_cli  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

@@ -14,19 +14,15 @@ plans evaluated) it also compares the routes of the cells arrived in one only.
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
-from eval_corrected import arrived_units, descriptor_errors, load_plan, route_legs, routes_from_plan  # noqa: E402
-from policy import atomic_write  # noqa: E402
+from envs import Layout, UserError, load_layout, run_cli
+from eval_corrected import arrived_units, descriptor_errors, load_plan, route_legs, routes_from_plan
+from policy import atomic_write
 
 KEYS = ("cells", "objective", "final_xy", "fell", "flipped", "arrival")
 

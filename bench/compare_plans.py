@@ -15,21 +15,16 @@ to its 8 neighbours (0) or to the cells `dijkstra_planner.neighbour_offsets` add
 from __future__ import annotations
 
 import heapq
-import sys
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from dijkstra_planner import neighbour_offsets  # noqa: E402
-from envs import Layout, run_cli  # noqa: E402
-from envs.ground_truth import cell_graph  # noqa: E402
-from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan  # noqa: E402
+from dijkstra_planner import neighbour_offsets
+from envs import Layout, run_cli
+from envs.ground_truth import cell_graph
+from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan
 
 
 @dataclass

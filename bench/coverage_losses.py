@@ -16,7 +16,6 @@ cost. Writes a JSON with the counts (`--out`).
 from __future__ import annotations
 
 import json
-import sys
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,14 +24,11 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from envs import run_cli  # noqa: E402
-from envs.ground_truth import reachable_cells  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
-from eval_corrected import LOOKAHEAD, corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan  # noqa: E402
-from policy import atomic_write  # noqa: E402
+from envs import run_cli
+from envs.ground_truth import reachable_cells
+from envs.layout import layout_from_dict
+from eval_corrected import LOOKAHEAD, corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan
+from policy import atomic_write
 
 
 @dataclass

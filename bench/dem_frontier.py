@@ -20,7 +20,6 @@ or read from a saved evaluation of the same plan (`--episodes`, an `eval_correct
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -29,14 +28,11 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.compare_episodes import plan_episodes  # noqa: E402
-from envs import UserError, run_cli  # noqa: E402
-from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,  # noqa: E402
+from bench.compare_episodes import plan_episodes
+from envs import UserError, run_cli
+from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,
                             routes_from_plan, subset_metrics, walked_routes)
-from policy import atomic_write  # noqa: E402
+from policy import atomic_write
 
 
 @dataclass

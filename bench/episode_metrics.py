@@ -14,7 +14,6 @@ evaluations per cell, its first K for K = 1, 2, 3, 5, 10, 20, ... up to all, wit
 """
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -22,14 +21,11 @@ from typing import Literal
 import numpy as np
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.compare_episodes import KEYS, load_episodes  # noqa: E402
-from bench.dem_frontier import without_upsets  # noqa: E402
-from envs import Layout, UserError, load_layout, run_cli  # noqa: E402
-from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics  # noqa: E402
-from policy import atomic_write  # noqa: E402
+from bench.compare_episodes import KEYS, load_episodes
+from bench.dem_frontier import without_upsets
+from envs import Layout, UserError, load_layout, run_cli
+from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics
+from policy import atomic_write
 
 PER_EPISODE = tuple(k for k in KEYS if k != "cells")  # the (U, N[, 2]) arrays, cut along N
 

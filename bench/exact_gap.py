@@ -16,19 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import dijkstra_planner as dp
+from envs import AntGoalSims, load_layout
+from policy import atomic_write, load_policy
 
-import dijkstra_planner as dp  # noqa: E402
-from envs import AntGoalSims, load_layout  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def incoming_probes(journal: Path, layout) -> tuple[np.ndarray, np.ndarray]:

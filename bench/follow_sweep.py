@@ -18,7 +18,6 @@ coverage and DEM (the task's archive), arrival, fall and flip rates. Writes a JS
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -26,13 +25,10 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from envs import run_cli  # noqa: E402
-from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,  # noqa: E402
+from envs import run_cli
+from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,
                             routes_from_plan)
-from policy import atomic_write  # noqa: E402
+from policy import atomic_write
 
 KEYS = ("coverage", "dem", "arrival_rate", "fall_rate", "flip_rate")
 

@@ -18,13 +18,12 @@ from pathlib import Path
 
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from envs import load_layout
+from envs.generate import generate_layout
+from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
+from policy import atomic_write, read_policy_meta
 
-from envs import load_layout  # noqa: E402
-from envs.generate import generate_layout  # noqa: E402
-from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells  # noqa: E402
-from policy import atomic_write, read_policy_meta  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

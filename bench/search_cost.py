@@ -11,19 +11,17 @@ every task. Writes results/search_cost.{json,md}.
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from baselines.elites import load_archive
+from envs import UserError, run_cli
+from mcap_log import read_messages
+from policy import atomic_write
 
-from baselines.elites import load_archive  # noqa: E402
-from envs import UserError, run_cli  # noqa: E402
-from mcap_log import read_messages  # noqa: E402
-from policy import atomic_write  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 FRACTIONS = (0.5, 0.9, 1.0)
 

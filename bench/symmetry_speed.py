@@ -12,7 +12,6 @@ rows shifted; the world-frame inputs need not. Writes bench/results/symmetry_spe
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,13 +19,12 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from bench.carrot_speed import carrot_run
+from envs import run_cli
+from envs.symmetry import FRAMES, FramedAgent
+from policy import atomic_write, load_policy
 
-from bench.carrot_speed import carrot_run  # noqa: E402
-from envs import run_cli  # noqa: E402
-from envs.symmetry import FRAMES, FramedAgent  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

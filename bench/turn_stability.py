@@ -19,7 +19,6 @@ policy as it is gives every frame's risk for a route (`envs.turns.route_risk`): 
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -27,14 +26,13 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from envs import load_layout, run_cli
+from bench.upset_places import print_turn_table, turn_table
+from envs.symmetry import IDENTITY
+from eval_corrected import Route, evaluate_routes
+from policy import atomic_write, load_policy
 
-from envs import load_layout, run_cli  # noqa: E402
-from bench.upset_places import print_turn_table, turn_table  # noqa: E402
-from envs.symmetry import IDENTITY  # noqa: E402
-from eval_corrected import Route, evaluate_routes  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

@@ -22,23 +22,19 @@ Prints the tables; `--out` writes them as JSON,
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from bench.compare_episodes import load_episodes  # noqa: E402
-from envs import Layout, UserError, run_cli  # noqa: E402
-from envs.ground_truth import wall_clearance  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
-from envs.turns import HEADINGS, SIDES, TURN_DEGREES, route_turns  # noqa: E402
-from eval_corrected import load_plan, route_legs, routes_from_plan  # noqa: E402
-from policy import atomic_write  # noqa: E402
+from bench.compare_episodes import load_episodes
+from envs import Layout, UserError, run_cli
+from envs.ground_truth import wall_clearance
+from envs.layout import layout_from_dict
+from envs.turns import HEADINGS, SIDES, TURN_DEGREES, route_turns
+from eval_corrected import load_plan, route_legs, routes_from_plan
+from policy import atomic_write
 
 STEP = 0.05  # m of route each sampled point stands for
 STEP_S = 0.05  # s per env step (envs/model.py: FRAME_SKIP physics steps of 0.01 s)

@@ -13,7 +13,6 @@ radius for the ground truth (ANT_BODY_RADIUS). Writes bench/results/wall_clearan
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,13 +20,12 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from envs import AntGoalSims, run_cli
+from envs.ground_truth import wall_clearance
+from envs.layout import layout_from_dict
+from policy import atomic_write, load_policy
 
-from envs import AntGoalSims, run_cli  # noqa: E402
-from envs.ground_truth import wall_clearance  # noqa: E402
-from envs.layout import layout_from_dict  # noqa: E402
-from policy import atomic_write, load_policy  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 WALL_FACE_X = 2.5
 

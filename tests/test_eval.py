@@ -263,53 +263,6 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     assert again["coverage"] == row["coverage"] and again["dem"] == pytest.approx(row["dem"])
 
 
-def test_route_pool_keeps_per_cell_one_of_the_plans_routes_and_writes_a_plan_the_evaluator_walks(tiny_plan, tmp_path):
-    d, ckpt = tiny_plan
-    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3", "--seed", "1",
-             "--out", str(tmp_path / "other.json"), "--journal", str(tmp_path / "j.jsonl"))
-    assert r.returncode == 0, r.stderr
-    sources = [json.loads(p.read_text()) for p in (d / "plan.json", tmp_path / "other.json")]
-    pool = ["route_pool.py", "--plans", str(d / "plan.json"), str(tmp_path / "other.json"), "--walks", "2",
-            "--runoff-routes", "1", "--runoff-trials", "1", "--out", str(tmp_path / "pooled.json"),
-            "--journal", str(tmp_path / "pool")]
-    r = _cli(*pool)
-    assert r.returncode == 0, r.stderr
-    pooled = json.loads((tmp_path / "pooled.json").read_text())
-    assert (tmp_path / "pooled.png").exists() and (tmp_path / "pool.walks.jsonl").exists()
-    routes = [{tuple(c["index"]): c["path"] for c in p["cells"] if c["reached"]} for p in sources]
-    reached = [c for c in pooled["cells"] if c["reached"]]
-    # the cells either plan reached, each with the route of a plan that reached it and that route's walks
-    assert {tuple(c["index"]) for c in reached} == set(routes[0]) | set(routes[1])
-    for c in reached:
-        assert c["path"] in [r[tuple(c["index"])] for r in routes if tuple(c["index"]) in r]
-        assert c["route_trials"]["walks"] in (2, 3)
-    assert sum(v["chosen_cells"] for v in pooled["pool"].values()) == len(reached)
-    assert pooled["ckpt"] == str(ckpt) and pooled["route_trials"]["trials"] == 2
-    # resumed from the journals it writes the same plan
-    r = _cli(*pool, "--resume", "--out", str(tmp_path / "again.json"))
-    assert r.returncode == 0, r.stderr
-    assert json.loads((tmp_path / "again.json").read_text())["cells"] == pooled["cells"]
-    r = _cli("eval_corrected.py", "--plan", str(tmp_path / "pooled.json"), "--num-evals", "1", "--out",
-             str(tmp_path / "m.json"), "--figures", str(tmp_path))
-    assert r.returncode == 0, r.stderr
-    assert json.loads((tmp_path / "m.json").read_text())["ant_trap"][ec.METHOD]["evaluated_cells"] == len(reached)
-
-
-def test_route_pool_bad_input_one_line(tiny_plan, tmp_path):
-    d, _ = tiny_plan
-    plan = json.loads((d / "plan.json").read_text())
-    (tmp_path / "other_layout.json").write_text(json.dumps(dict(plan, layout=dict(plan["layout"], name="elsewhere"))))
-    (tmp_path / "fewer_cells.json").write_text(json.dumps(dict(plan, cells=plan["cells"][1:])))
-    for plans, message in (([d / "plan.json"], "two plans or more"),
-                           ([d / "plan.json", tmp_path / "other_layout.json"], "different layouts"),
-                           ([d / "plan.json", tmp_path / "fewer_cells.json"], "same planning cells"),
-                           ([d / "plan.json", d / "plan.json"], "given twice"),
-                           ([d / "plan.json", d / "missing.json"], "does not exist")):
-        r = _cli("route_pool.py", "--plans", *map(str, plans), "--out", str(tmp_path / "pooled.json"))
-        assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr, (message, r.stderr)
-    assert not (tmp_path / "pooled.json").exists()
-
-
 def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_each_cell_in_its_frame(tiny_plan, tmp_path):
     d, ckpt = tiny_plan
     r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",

@@ -21,13 +21,12 @@ import torch
 from mcap.reader import make_reader
 from safetensors.torch import load_file, save_file
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import ppo_goal
+from envs import UserError
+from mcap_log import McapLogger, read_messages
+from policy import Agent, CheckpointError, average, load_policy, save_policy, widen
 
-import ppo_goal  # noqa: E402
-from envs import UserError  # noqa: E402
-from mcap_log import McapLogger, read_messages  # noqa: E402
-from policy import Agent, CheckpointError, average, load_policy, save_policy, widen  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 # 8 envs x 16 steps per update; evaluation only on the first and the last iteration, 2 goals per distance.
 TINY = ["--num-envs", "8", "--num-steps", "16", "--eval-every", str(10**9), "--eval-goals", "2",
