@@ -95,7 +95,7 @@ def render_route(agent, layout, route: Route, *, camera: str = "top", seconds: f
         for t in range(steps):
             _, _, term, _, _ = sims.step(controller.act(sims, only))
             if t % every == 0:
-                renderer.update_scene(sims.datas[0], camera=cam)
+                renderer.update_scene(sims.data(0), camera=cam)
                 for w in waypoints[:-1]:
                     add_marker(renderer.scene, [*w, 0.05], (1, 1, 1, 0.8), 0.1)
                 add_marker(renderer.scene, [*waypoints[-1], 0.1], (1, 0.1, 0.1, 1), 0.25)

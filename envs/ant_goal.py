@@ -8,11 +8,11 @@ them out (they need mj_rnePostConstraint). Action (8,): motor commands in [-1, 1
 """
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import gymnasium
 import mujoco
+import mujoco.batch
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -21,7 +21,7 @@ from gymnasium.vector.utils import batch_space
 from envs.errors import UserError, interrupts_deferred
 from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
 from envs.layout import Layout, load_layout
-from envs.model import FRAME_SKIP, build_model
+from envs.model import FRAME_SKIP, WALL_SENSOR_PREFIX, build_model
 from envs.reward import RewardConfig, goal_reward_terms, task_reward, torso_up
 
 OBS_DIM = 29
@@ -45,7 +45,14 @@ def _action_space() -> spaces.Box:
 
 
 class AntGoalSims:
-    """N ant simulations of one layout, stepped together; `nthread` threads release the GIL in mj_step.
+    """N ant simulations of one layout, stepped together by `mujoco.batch.Batch` on `nthread` threads.
+
+    State: one mjSTATE_INTEGRATION row per simulation (`state`, (num, state_size), warmstart
+    included), with live views `_qpos` (num, 15), `_qvel` (num, 14) and `_ctrl` (num, 8) into it.
+    A step is one call into MuJoCo for the whole batch: no per-simulation Python, and the GIL is
+    released while the threads step. The batch is bit-identical to one MjData per simulation
+    stepped with `mj_step` (tests/test_envs.py checks it against that loop). Wall contacts come
+    from the model's contact sensors (`envs.model.WALL_SENSOR_PREFIX`), read from `sensordata`.
 
     Goals: at reset drawn uniformly in a disc of radius `goal_radius` (m) around the start (or set
     through `set_goal`); with `resample_goal_on_success`, a new goal is drawn around the torso
@@ -54,7 +61,7 @@ class AntGoalSims:
     evaluation holds the final cell as the goal for the rest of the episode). With resampling,
     `info["goal_reached"]` marks the first arrival at a goal (without, it equals `success`);
     `info["success"]` marks every step within the success radius. `info["wall_contact"]` marks the
-    steps that end with the torso or a shin on a wall; it is computed only when the reward charges
+    steps that end with the torso or a shin on a wall; it is reported only when the reward charges
     wall contacts or with `track_wall_contact` (all False otherwise).
     With `flip_terminates`, an ant whose torso turns upside down (up axis below the horizon) is
     unhealthy too: the layouts' height range alone lets an ant on its back live, and earn the alive
@@ -75,7 +82,17 @@ class AntGoalSims:
         self.layout = layout
         self.num = num
         self.model = build_model(layout, integrator)
-        self.datas = [mujoco.MjData(self.model) for _ in range(num)]
+        self.nthread = max(1, int(nthread))
+        self.batch = mujoco.batch.Batch(self.model, num, nthread=self.nthread)
+        self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
+        assert self.batch.nstate == self.state_size, "mujoco.batch rows must be mjSTATE_INTEGRATION"
+        self.state = self.batch.state
+        self._qpos = self.batch.bind("qpos")
+        self._qvel = self.batch.bind("qvel")
+        self._ctrl = self.batch.bind("ctrl")
+        self._wall_sensors = np.array([self.model.sensor_adr[s] for s in range(self.model.nsensor)
+                                       if self.model.sensor(s).name.startswith(WALL_SENSOR_PREFIX)], dtype=np.int64)
+        self._sensordata = self.batch.bind("sensordata") if len(self._wall_sensors) else None
         self.frame_skip = FRAME_SKIP
         self.dt = self.model.opt.timestep * FRAME_SKIP
         self.goal_radius = float(goal_radius)
@@ -93,49 +110,57 @@ class AntGoalSims:
         self.hold_left = np.full(num, -1, dtype=np.int64)   # steps until a reached goal is resampled; -1: not reached
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.track_wall_contact = track_wall_contact
-        self.state_size = mujoco.mj_stateSize(self.model, STATE_SPEC)
-        self._is_wall_geom = np.array([(mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, g) or "")
-                                       .startswith(("wall_", "box_")) for g in range(self.model.ngeom)], dtype=bool)
-        self.nthread = max(1, int(nthread))
-        self._pool = ThreadPoolExecutor(self.nthread) if self.nthread > 1 and num > 1 else None
-        # Views into each MjData, made once: every attribute access on an MjData builds a new
-        # array object, and at 1024 envs that per-env Python cost shows up in the step time.
-        self._qpos = [d.qpos for d in self.datas]
-        self._qvel = [d.qvel for d in self.datas]
-        self._ctrl = [d.ctrl for d in self.datas]
+        self.batch.reset()
 
     # --- state ---------------------------------------------------------------------------------
     def qpos(self, idx=None) -> np.ndarray:
         """Joint positions (n, 15): torso xyz (m), torso quaternion (w, x, y, z), 8 hinge angles (rad)."""
-        return np.stack([self._qpos[i] for i in self._idx(idx).tolist()])
+        return self._qpos[self._idx(idx)]
 
     def qvel(self, idx=None) -> np.ndarray:
         """Joint velocities (n, 14): torso linear (m/s) and angular (rad/s) velocity, 8 hinge rates."""
-        return np.stack([self._qvel[i] for i in self._idx(idx).tolist()])
+        return self._qvel[self._idx(idx)]
 
     def xy(self, idx=None) -> np.ndarray:
         """Torso xy (n, 2) in metres."""
-        return np.stack([self._qpos[i][:2] for i in self._idx(idx).tolist()])
+        return self._qpos[self._idx(idx), :2]
 
     def observe(self, idx=None) -> np.ndarray:
         idx = self._idx(idx)
-        qpos, qvel = self.qpos(idx), self.qvel(idx)
+        qpos, qvel = self._qpos[idx], self._qvel[idx]
         return np.concatenate([self.goals[idx] - qpos[:, :2], qpos[:, 2:], qvel], axis=1)
 
     def get_state(self, idx=None) -> np.ndarray:
         """Full simulator state (n, state_size): mjSTATE_INTEGRATION, warmstart included."""
-        out = np.empty((len(self._idx(idx)), self.state_size))
-        for row, i in enumerate(self._idx(idx)):
-            mujoco.mj_getState(self.model, self.datas[i], out[row], STATE_SPEC)
-        return out
+        return self.state[self._idx(idx)]
 
     def set_state(self, states: np.ndarray, idx=None, elapsed_steps: int = 0) -> None:
         idx = self._idx(idx)
-        states = np.asarray(states, dtype=np.float64).reshape(len(idx), self.state_size)
-        for row, i in enumerate(idx):
-            mujoco.mj_setState(self.model, self.datas[i], states[row], STATE_SPEC)
-            mujoco.mj_forward(self.model, self.datas[i])
+        self.state[idx] = np.asarray(states, dtype=np.float64).reshape(len(idx), self.state_size)
+        self.forward(idx)
         self.elapsed[idx] = elapsed_steps
+
+    def bind(self, name: str) -> np.ndarray:
+        """A live (num, ...) view of an MjData state field (qpos, qvel, ctrl, xfrc_applied, ...): writes
+        are the sims' state; after writing positions, call `forward` to update contacts and sensors."""
+        return self.batch.bind(name)
+
+    def forward(self, idx=None) -> None:
+        """Recompute the derived quantities (contacts, sensors) of sims `idx` after their state was written."""
+        self.batch.forward(self._batch_ids(idx))
+
+    def data(self, i: int) -> mujoco.MjData:
+        """A copy of sim `i` as an MjData, forwarded (to render it or pass it to MuJoCo functions)."""
+        d = self.batch.get_data(int(i))
+        mujoco.mj_forward(self.model, d)
+        return d
+
+    def touching_walls(self, idx=None) -> np.ndarray:
+        """(n,) bool: the ant touches a wall or box geom (the floor excluded), as of the last step or forward."""
+        idx = self._idx(idx)
+        if self._sensordata is None:
+            return np.zeros(len(idx), dtype=bool)
+        return (self._sensordata[idx][:, self._wall_sensors] > 0).any(1)
 
     def jitter(self, idx, scale: float, rng: np.random.Generator, shift: float = 0.0) -> None:
         """Perturb sims `idx`: uniform noise in [-scale, scale] on the hinge angles (rad) and all joint
@@ -143,23 +168,24 @@ class AntGoalSims:
         (uniform in the disc). A shift that puts a geom against a wall is tried again halved (and
         dropped once it is below shift / 8), four tries at most, so that the perturbed state is one
         the ant could be in; a state that touches a wall already keeps at most shift / 8."""
-        m = self.model
-        for i in self._idx(idx).tolist():
-            d, qpos, qvel = self.datas[i], self._qpos[i], self._qvel[i]
-            qpos[7:] += rng.uniform(-scale, scale, m.nq - 7)
-            qvel[:] += rng.uniform(-scale, scale, m.nv)
-            r, a = shift * np.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * np.pi)
-            xy = qpos[:2].copy()
-            for _ in range(4):
-                qpos[:2] = xy + r * np.array([np.cos(a), np.sin(a)])
-                mujoco.mj_forward(m, d)
-                if r == 0.0 or not self._touches_wall(d):
-                    break
-                r = r / 2 if r > shift / 8 else 0.0
-
-    def _touches_wall(self, d) -> bool:
-        """Any contact of the ant with a wall or box geom (the floor excluded)."""
-        return bool(d.ncon) and bool(self._is_wall_geom[d.contact.geom].any())
+        idx = self._idx(idx)
+        m, qpos, qvel = self.model, self._qpos, self._qvel
+        r, a = np.empty(len(idx)), np.empty(len(idx))
+        for k, i in enumerate(idx.tolist()):
+            qpos[i, 7:] += rng.uniform(-scale, scale, m.nq - 7)
+            qvel[i] += rng.uniform(-scale, scale, m.nv)
+            r[k], a[k] = shift * np.sqrt(rng.uniform()), rng.uniform(0.0, 2.0 * np.pi)
+        xy, heading = qpos[idx, :2], np.stack([np.cos(a), np.sin(a)], 1)
+        trying = np.arange(len(idx))
+        for _ in range(4):
+            sims = idx[trying]
+            qpos[sims, :2] = xy[trying] + r[trying, None] * heading[trying]
+            self.forward(sims)
+            again = (r[trying] != 0.0) & self.touching_walls(sims)
+            trying = trying[again]
+            if not len(trying):
+                break
+            r[trying] = np.where(r[trying] > shift / 8, r[trying] / 2, 0.0)
 
     def set_goal(self, goals, idx=None) -> None:
         idx = self._idx(idx)
@@ -172,6 +198,15 @@ class AntGoalSims:
 
     def _idx(self, idx) -> np.ndarray:
         return np.arange(self.num) if idx is None else np.atleast_1d(np.asarray(idx, dtype=np.int64))
+
+    def _batch_ids(self, idx) -> np.ndarray | None:
+        """Sims `idx` as `mujoco.batch` takes them: sorted and unique, None for all."""
+        if idx is None:
+            return None
+        ids = np.unique(self._idx(idx))
+        if len(ids) != np.size(idx):
+            raise ValueError(f"sim indices must be unique, got {np.asarray(idx).tolist()}")
+        return None if len(ids) == self.num else ids
 
     def _disc_goal(self, i: int, center) -> np.ndarray:
         n = CANDIDATES if self.goals_in_sight else 1
@@ -218,55 +253,35 @@ class AntGoalSims:
     # --- reset and step ------------------------------------------------------------------------
     def reset(self, idx=None, goals=None) -> None:
         """Reset sims `idx` to the start with reset noise from their own RNGs; new goals."""
-        m = self.model
-        for k, i in enumerate(self._idx(idx)):
-            d, rng = self.datas[i], self.rngs[i]
-            mujoco.mj_resetData(m, d)
+        idx = self._idx(idx)
+        m, qpos, qvel = self.model, self._qpos, self._qvel
+        ids = self._batch_ids(idx)
+        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        for k, i in enumerate(idx.tolist()):
+            rng = self.rngs[i]
             if self.random_starts:
-                d.qpos[:2] = self._random_start(i)
-            d.qpos[7:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nq - 7)
-            d.qvel[6:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nv - 6)
-            mujoco.mj_forward(m, d)
-            self.goals[i] = self._disc_goal(i, d.qpos[:2]) if goals is None else np.asarray(goals)[k]
-        self.elapsed[self._idx(idx)] = 0
-        self.hold_left[self._idx(idx)] = -1
+                qpos[i, :2] = self._random_start(i)
+            qpos[i, 7:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nq - 7)
+            qvel[i, 6:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nv - 6)
+            self.goals[i] = self._disc_goal(i, qpos[i, :2].copy()) if goals is None else np.asarray(goals)[k]
+        self.batch.forward(ids)
+        self.elapsed[idx] = 0
+        self.hold_left[idx] = -1
 
     def _physics(self, idx: np.ndarray, action: np.ndarray):
         """Step sims `idx` by one control step with `action` (n, 8).
 
         Returns xy before (n, 2), qpos (n, 15) and qvel (n, 14) after, and whether each ant touches a
         wall after it (n,) bool, only when the reward charges wall contacts or `track_wall_contact` is
-        set (else None). The workers
-        copy the state in and out themselves: that per-env Python then overlaps with the other
-        threads' mj_step (which releases the GIL) instead of running serially on the main thread
-        afterwards.
+        set (else None).
         """
-        m, datas, qpos_v, qvel_v, ctrl_v = self.model, self.datas, self._qpos, self._qvel, self._ctrl
-        n = len(idx)
-        xy_before, qpos, qvel = np.empty((n, 2)), np.empty((n, m.nq)), np.empty((n, m.nv))
+        xy_before = self._qpos[idx, :2]
+        self._ctrl[idx] = action
+        with interrupts_deferred():   # a stop between the threads' steps and the bookkeeping would lose a step
+            self.batch.step(self._batch_ids(idx), nstep=FRAME_SKIP)
         wants_touch = bool(self.reward_config.wall_contact) or self.track_wall_contact
-        touch = np.zeros(n, dtype=bool) if wants_touch and self._is_wall_geom.any() else None
-        sims = idx.tolist()
-
-        def run(rows: range) -> None:
-            for r in rows:
-                i = sims[r]
-                xy_before[r] = qpos_v[i][:2]
-                ctrl_v[i][:] = action[r]
-                mujoco.mj_step(m, datas[i], nstep=FRAME_SKIP)
-                qpos[r], qvel[r] = qpos_v[i], qvel_v[i]
-                if touch is not None:
-                    touch[r] = self._touches_wall(datas[i])
-
-        if self._pool is None or n < 2:
-            run(range(n))
-        else:
-            # One contiguous block of rows per thread (finer blocks, for load balancing against
-            # other processes, measured no faster: bench/bench_env.py, BENCHMARKS.md).
-            bounds = np.linspace(0, n, min(self.nthread, n) + 1).astype(int).tolist()
-            with interrupts_deferred():
-                list(self._pool.map(run, [range(a, b) for a, b in zip(bounds[:-1], bounds[1:])]))
-        return xy_before, qpos, qvel, touch
+        touch = self.touching_walls(idx) if wants_touch and self._sensordata is not None else None
+        return xy_before, self._qpos[idx], self._qvel[idx], touch
 
     def step(self, action: np.ndarray, idx=None):
         """Step sims `idx` with `action` (n, 8). Returns obs (n, 29), reward, terminated, truncated, info."""
@@ -308,9 +323,7 @@ class AntGoalSims:
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
+        """Nothing to release early: the batch's idle threads sleep, and end with the sims."""
 
 
 def check_action(action, shape) -> np.ndarray:
@@ -346,7 +359,7 @@ class AntGoalEnv(gymnasium.Env):
                                 resample_goal_on_success=resample_goal_on_success,
                                 max_episode_steps=max_episode_steps, reward_config=reward_config,
                                 integrator=integrator)
-        self.model, self.data, self.frame_skip = self.sims.model, self.sims.datas[0], FRAME_SKIP
+        self.model, self.frame_skip = self.sims.model, FRAME_SKIP
         self.observation_space = _observation_space()
         self.action_space = _action_space()
         self.render_mode = render_mode
@@ -356,6 +369,7 @@ class AntGoalEnv(gymnasium.Env):
     @property
     def goal(self) -> np.ndarray:
         return self.sims.goals[0].copy()
+
 
     def set_goal(self, goal) -> None:
         self.sims.set_goal(goal, [0])
@@ -385,7 +399,7 @@ class AntGoalEnv(gymnasium.Env):
             return None
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, *self._render_size)
-        self._renderer.update_scene(self.data, camera="track")
+        self._renderer.update_scene(self.sims.data(0), camera="track")
         return self._renderer.render()
 
     def close(self):
@@ -455,6 +469,11 @@ class AntGoalVectorEnv(VectorEnv):
     def step(self, actions):
         n = self.num_envs
         actions = check_action(actions, (n, ACT_DIM))
+        if not self._autoreset.any():   # the common step: every env steps, nothing to scatter
+            obs, reward, terminated, truncated, info = self.sims.step(actions)
+            info["autoreset"] = self._autoreset.copy()
+            self._autoreset = terminated | truncated
+            return obs, reward, terminated, truncated, info
         obs = np.empty((n, OBS_DIM))
         reward = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)

@@ -19,6 +19,7 @@ WALL_BIT = 2              # contype/conaffinity bit of the walls (the floor's is
 # the walls with "$ Torso" and the four shins "$ Body 4/7/10/13" only (Brax v1's ant has no hip
 # stubs, and its thighs "Aux 1-4" pass through walls). Every ant geom still meets the floor.
 WALL_COLLIDERS = ("torso_geom", "left_ankle_geom", "right_ankle_geom", "third_ankle_geom", "fourth_ankle_geom")
+WALL_SENSOR_PREFIX = "touch_"   # one contact sensor per wall or box geom: the count of its contacts
 
 
 def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
@@ -26,8 +27,10 @@ def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
 
     Walls get contype = conaffinity = WALL_BIT, and the ant's `WALL_COLLIDERS` that bit in their
     contype too, so that walls meet the torso and the shins (the ant's geoms have conaffinity 0 and
-    only touch geoms whose conaffinity matches their contype; all keep bit 1 for the floor). The
-    integrator is Euler by default: about 5x faster than ant.xml's RK4 here, and stable at dt = 0.01 (README, "Physics").
+    only touch geoms whose conaffinity matches their contype; all keep bit 1 for the floor). Each
+    wall and box has a contact sensor (`WALL_SENSOR_PREFIX` + its name) that counts its contacts, so
+    that a batch of simulations reports wall contacts in `sensordata` without per-simulation Python;
+    sensors do not feed back into the dynamics. The integrator is Euler by default: about 5x faster than ant.xml's RK4 here, and stable at dt = 0.01 (README, "Physics").
     """
     spec = mujoco.MjSpec.from_file(str(ANT_XML))
     spec.option.integrator = {
@@ -53,6 +56,9 @@ def build_model(layout: Layout, integrator: str = "euler") -> mujoco.MjModel:
     for name in WALL_COLLIDERS:
         geom = spec.geom(name)
         geom.contype = int(geom.contype) | WALL_BIT
+    for name in [f"wall_{k}" for k in range(len(layout.walls))] + [f"box_{k}" for k in range(len(layout.boxes))]:
+        spec.add_sensor(name=WALL_SENSOR_PREFIX + name, type=mujoco.mjtSensor.mjSENS_CONTACT,
+                        objtype=mujoco.mjtObj.mjOBJ_GEOM, objname=name, intprm=[1, 0, 1])   # data "found", num 1
     torso = spec.body("torso")
     torso.pos = [layout.start[0], layout.start[1], torso.pos[2]]
     return spec.compile()

@@ -22,10 +22,11 @@ ZERO = np.zeros(envs.ACT_DIM, dtype=np.float32)
 
 def place_torso(env: AntGoalEnv, xy, z: float | None = None) -> None:
     """Move the torso of a single env to `xy` (m), keeping its orientation and joint angles."""
-    env.data.qpos[:2] = xy
+    qpos = env.sims.bind("qpos")
+    qpos[0, :2] = xy
     if z is not None:
-        env.data.qpos[2] = z
-    mujoco.mj_forward(env.model, env.data)
+        qpos[0, 2] = z
+    env.sims.forward([0])
 
 
 # --- the checkers -------------------------------------------------------------------------------
@@ -95,7 +96,7 @@ def push_torso(layout: str, start, force) -> np.ndarray:
     env = AntGoalEnv(layout)
     env.reset(seed=0)
     place_torso(env, start)
-    env.data.xfrc_applied[env.model.body("torso").id, :2] = force
+    env.sims.bind("xfrc_applied")[0, env.model.body("torso").id, :2] = force
     xy = [env.step(ZERO)[4]["xy"] for _ in range(round(PUSH_SECONDS / env.sims.dt))]
     env.close()
     return np.asarray(xy)
@@ -241,16 +242,15 @@ def test_jitter_perturbs_joints_and_shifts_the_torso_but_never_into_a_wall():
         max(w.radius for w in layout.walls)
     q0 = sims.qpos()
     q0[:, 0] = face - 1.1          # legs just clear of the wall
-    for i in range(64):
-        sims._qpos[i][:] = q0[i]
-        mujoco.mj_forward(sims.model, sims.datas[i])
-    assert not any(sims._touches_wall(d) for d in sims.datas)
+    sims.bind("qpos")[:] = q0
+    sims.forward()
+    assert not sims.touching_walls().any()
     v0 = sims.qvel()
     sims.jitter(range(64), 0.1, np.random.default_rng(0), shift=1.0)
     q, v = sims.qpos(), sims.qvel()
     moved = np.linalg.norm(q[:, :2] - q0[:, :2], axis=1)
     assert (moved <= 1.0 + 1e-9).all() and (moved > 0).any()
-    assert not any(sims._touches_wall(d) for d in sims.datas)
+    assert not sims.touching_walls().any()
     hinge = np.abs(q[:, 7:] - q0[:, 7:])
     assert (hinge <= 0.1 + 1e-9).all() and hinge.max() > 0.05
     assert (np.abs(v - v0) <= 0.1 + 1e-9).all() and np.abs(v - v0).max() > 0.05
@@ -270,7 +270,7 @@ def test_descriptor_is_torso_xy_clipped_to_bounds(name):
     for xy in (low - 3.0, high + 3.0, [low[0] - 3.0, high[1] + 3.0], [mid[0], high[1] + 3.0], [high[0] + 3.0, mid[1]]):
         place_torso(env, xy)
         info = env.step(ZERO)[4]
-        torso = env.data.qpos[:2]
+        torso = env.sims.qpos()[0][:2]
         assert np.any((torso < low) | (torso > high))            # still outside after the step
         np.testing.assert_array_equal(info["descriptor"], np.clip(torso, low, high))
         np.testing.assert_array_equal(info["xy"], torso)
@@ -286,17 +286,17 @@ def test_trap_task_reward_is_forward_velocity_plus_healthy_minus_ctrl():
     _rollout(env, rng.uniform(-1, 1, (8, 8)))                    # a moving ant
     action = np.array([0.5, -0.25, 1.0, 0.0, -1.0, 0.75, 1.5, -2.0])  # the last two clip to +-1
     clipped = np.clip(action, -1, 1)
-    x0 = env.data.qpos[0]
+    x0 = env.sims.qpos()[0][0]
     _, _, term, _, info = env.step(action)
     assert not term
-    assert info["task_reward"] == pytest.approx((env.data.qpos[0] - x0) / 0.05 + 1.0 - 0.5 * np.sum(clipped ** 2),
+    assert info["task_reward"] == pytest.approx((env.sims.qpos()[0][0] - x0) / 0.05 + 1.0 - 0.5 * np.sum(clipped ** 2),
                                                 abs=1e-9)
     # Unhealthy (torso above z = 1): terminated, and the healthy bonus is gone.
-    place_torso(env, env.data.qpos[:2], z=3.0)
-    x0 = env.data.qpos[0]
+    place_torso(env, env.sims.qpos()[0][:2], z=3.0)
+    x0 = env.sims.qpos()[0][0]
     _, _, term, _, info = env.step(action)
     assert term
-    assert info["task_reward"] == pytest.approx((env.data.qpos[0] - x0) / 0.05 - 0.5 * np.sum(clipped ** 2), abs=1e-9)
+    assert info["task_reward"] == pytest.approx((env.sims.qpos()[0][0] - x0) / 0.05 - 0.5 * np.sum(clipped ** 2), abs=1e-9)
 
 
 def test_maze_task_reward_is_minus_distance_to_target():
@@ -304,7 +304,7 @@ def test_maze_task_reward_is_minus_distance_to_target():
     env.reset(seed=0)
     place_torso(env, [30.0, 4.0])
     info = env.step(np.full(8, 0.3))[4]
-    want = -np.hypot(35.0 - env.data.qpos[0], 0.0 - env.data.qpos[1])
+    want = -np.hypot(35.0 - env.sims.qpos()[0][0], 0.0 - env.sims.qpos()[0][1])
     assert info["task_reward"] == pytest.approx(want, abs=1e-12)
     assert want == pytest.approx(-np.hypot(5.0, 4.0), abs=0.1)  # the ant barely moved in 0.05 s
 
@@ -316,10 +316,10 @@ def test_reset_goal_option_sets_the_goal():
     obs, info = env.reset(seed=0, options={"goal": goal.tolist()})
     np.testing.assert_array_equal(env.goal, goal)
     np.testing.assert_array_equal(info["goal"], goal)
-    np.testing.assert_array_equal(obs[:2], goal - env.data.qpos[:2])
+    np.testing.assert_array_equal(obs[:2], goal - env.sims.qpos()[0][:2])
     obs, _, _, _, info = env.step(ZERO)
-    np.testing.assert_array_equal(obs[:2], goal - env.data.qpos[:2])
-    assert info["distance"] == pytest.approx(np.linalg.norm(goal - env.data.qpos[:2]))
+    np.testing.assert_array_equal(obs[:2], goal - env.sims.qpos()[0][:2])
+    assert info["distance"] == pytest.approx(np.linalg.norm(goal - env.sims.qpos()[0][:2]))
     # Without the option the goal is drawn within goal_radius (3 m) of the start.
     obs, _ = env.reset(seed=1)
     assert not np.array_equal(env.goal, goal) and np.linalg.norm(obs[:2]) <= 3.0
@@ -337,7 +337,7 @@ def test_goal_resampled_on_success_only_when_asked(resample):
     env.reset(seed=0, options={"goal": goal})
     place_torso(env, goal)                                      # on the goal
     obs, _, _, _, info = env.step(ZERO)
-    xy = env.data.qpos[:2]
+    xy = env.sims.qpos()[0][:2]
     assert info["success"] and info["distance"] < env.sims.success_radius
     np.testing.assert_array_equal(info["goal"], goal)           # the goal that was reached
     if resample:
@@ -372,9 +372,8 @@ def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_term
     vec = AntGoalVectorEnv(2, "ant_open", nthread=1, flip_terminates=flip_terminates,
                            reward_config=RewardConfig(fall=-7.0))
     vec.reset(seed=0)
-    d = vec.sims.datas[1]
-    d.qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]          # upside down, torso height inside the healthy range
-    mujoco.mj_forward(vec.model, d)
+    vec.sims.bind("qpos")[1, 2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]   # upside down, torso height inside the healthy range
+    vec.sims.forward([1])
     _, _, terminated, _, info = vec.step(np.zeros((2, 8)))
     assert list(terminated) == [False, flip_terminates]
     # the fall charge comes once, with the termination; an upright ant, or a flip that does not end
@@ -387,13 +386,12 @@ def test_the_height_charge_grows_with_the_torso_above_the_ceiling_and_is_off_bel
     from envs.reward import HEIGHT_CEILING, RewardConfig
     vec = AntGoalVectorEnv(3, "ant_open", nthread=1, reward_config=RewardConfig(height=-10.0))
     vec.reset(seed=0)
-    for i, z in enumerate((0.55, HEIGHT_CEILING + 0.05, HEIGHT_CEILING + 0.15)):
-        d = vec.sims.datas[i]
-        d.qpos[2], d.qvel[2] = z, 0.0
-        mujoco.mj_forward(vec.model, d)
-    zs_before = np.array([vec.sims.datas[i].qpos[2] for i in range(3)])
+    vec.sims.bind("qpos")[:, 2] = (0.55, HEIGHT_CEILING + 0.05, HEIGHT_CEILING + 0.15)
+    vec.sims.bind("qvel")[:, 2] = 0.0
+    vec.sims.forward()
+    zs_before = vec.sims.qpos()[:, 2]
     _, _, terminated, _, info = vec.step(np.zeros((3, 8)))
-    zs = np.array([vec.sims.datas[i].qpos[2] for i in range(3)])
+    zs = vec.sims.qpos()[:, 2]
     assert not terminated.any() and np.allclose(zs, zs_before, atol=0.05)    # one step moves the torso little
     np.testing.assert_allclose(info["reward_height"], -10.0 * np.maximum(zs - HEIGHT_CEILING, 0.0))
     assert info["reward_height"][0] == 0.0 and info["reward_height"][2] < info["reward_height"][1] < 0.0
@@ -441,12 +439,15 @@ def test_walls_meet_the_torso_and_shins_only_as_in_qdax():
     from envs.model import WALL_COLLIDERS
     sims = envs.AntGoalSims(_corridor_layout(start=[0, 0]), 1)
     sims.reset()
-    m, d = sims.model, sims.datas[0]
+    m = sims.model
     names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)]
     met = set()
     for y in np.linspace(0.0, 1.0, 21):       # from the corridor's middle until the torso sinks into the wall
-        d.qpos[:2] = [0.0, y]
-        mujoco.mj_forward(m, d)
+        sims.bind("qpos")[0, :2] = [0.0, y]
+        sims.forward()
+        d = sims.data(0)
+        assert sims.touching_walls()[0] == any({names[c.geom1], names[c.geom2]} & {"box_0", "box_1"}
+                                               for c in d.contact[:d.ncon])
         for c in d.contact[:d.ncon]:
             pair = {names[c.geom1], names[c.geom2]}
             if pair & {"box_0", "box_1"}:
@@ -466,13 +467,13 @@ def test_wall_contact_is_charged_and_reported_only_while_the_ant_touches_a_wall(
     sims = envs.AntGoalSims(layout, 2, reward_config=RewardConfig(wall_contact=charge), track_wall_contact=track)
     sims.seed([0, 1])
     sims.reset()
-    sims.datas[1].xfrc_applied[sims.model.body("torso").id, 1] = PUSH_N   # toward the wall 1.5 m away
+    sims.bind("xfrc_applied")[1, sims.model.body("torso").id, 1] = PUSH_N   # toward the wall 1.5 m away
     terms, reported, touching = [], [], []
     for _ in range(40):
         _, _, _, _, info = sims.step(np.zeros((2, 8)))
         terms.append(info["reward_wall_contact"])
         reported.append(info["wall_contact"])
-        touching.append([sims._touches_wall(d) for d in sims.datas])
+        touching.append(sims.touching_walls())
     terms, reported, touching = np.array(terms), np.array(reported), np.array(touching)
     assert not touching[:, 0].any() and touching[:, 1].sum() >= 10   # the pushed ant leans on the wall
     np.testing.assert_array_equal(terms, charge * touching)
