@@ -81,6 +81,7 @@ from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.routes import CORNER_TOLERANCE, corner_tolerances, heading_charge, segment_projection
 from envs.symmetry import frame_names, in_frame
 from envs.turns import load_turn_table, safest_frame
+from envs.validation import check_args, refuse_overwrite
 from policy import atomic_write, load_policy
 
 WALK_STATS = ("in_cell", "arrival", "error", "upset", "walks")     # what `walk_frame_routes` measures per route
@@ -878,7 +879,7 @@ def plot_plan(layout: Layout, cells: list[dict], path: Path, title: str) -> None
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.probe_steps < 1 or args.batch < 1 or min(args.band, args.trial_noise, args.trial_shift,
@@ -913,6 +914,8 @@ def main() -> None:
     success_radius = float(args.success_radius)
     out = Path(args.out or f"results/plan_{layout.name}.json")
     journal = Path(args.journal or f"runs/plan_{layout.name}.journal.jsonl")
+    refuse_overwrite({"--ckpt": args.ckpt, "--env": args.env, "--frame-risk": args.frame_risk},
+                     {"--out": out, "its drawing": out.with_suffix(".png"), "--journal": journal})
     journal.parent.mkdir(parents=True, exist_ok=True)
 
     seeds = [args.seed + k for k in range(args.start_seeds)]

@@ -35,8 +35,10 @@ from tqdm import tqdm
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, hold_point, reachable_cells
 from envs.layout import layout_from_dict
+from envs.plans import read_plan
 from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
+from envs.validation import check_args, read_text, refuse_overwrite
 from envs.reward import torso_up
 from episode_journal import EpisodeJournal, fingerprint
 from policy import atomic_write, load_policy
@@ -95,8 +97,8 @@ class Args:
     aggregate: Literal["mean", "median"] = "mean"
     out: str = "results/corrected_metrics.json"
     """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
-    figures: str = "results"
-    """folder for the heatmaps"""
+    figures: str | None = None
+    """folder for the heatmaps; default: the folder of --out"""
     lookahead: float = LOOKAHEAD
     """steer toward the farthest waypoint within this distance (m) that cuts no corner. Keep it within
     the policy's training goal radius (3 m): the shipped policy walks fastest toward goals 1.5-2 m
@@ -496,18 +498,8 @@ def sample_routes(routes: list[Route], n: int, seed: int = 0) -> list[Route]:
 
 
 def load_plan(path: str) -> dict:
-    p = Path(path)
-    if not p.exists():
-        raise UserError(f"plan '{path}' does not exist (make one with `python dijkstra_planner.py`)")
-    try:
-        plan = json.loads(p.read_text())
-        for key in ("env", "layout", "ckpt", "cells"):
-            plan[key]
-        for c in plan["cells"]:
-            c["index"], c["reached"], c["path"]
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
-        raise UserError(f"plan '{path}' is corrupt or not a dijkstra_planner.py plan ({type(e).__name__}: {e})") from None
-    return plan
+    """The plan at `path`, every field it is used by checked (`envs.plans.read_plan`)."""
+    return read_plan(path)
 
 
 @dataclass
@@ -672,8 +664,19 @@ def archive_units(args: Args):
              "train_iterations": meta["iteration"]}, None)
 
 
+def read_metrics_table(path) -> dict:
+    """The metrics JSON at `path` (`--out`), whose rows a run merges with its own."""
+    try:
+        table = json.loads(read_text(path, "--out"))
+    except json.JSONDecodeError as e:
+        raise UserError(f"--out {path} exists and is not a metrics JSON ({e}); give another --out") from None
+    if not isinstance(table, dict) or not all(isinstance(v, dict) for v in table.values()):
+        raise UserError(f"--out {path} exists and is not a metrics JSON (an object of layouts' rows); give another --out")
+    return table
+
+
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_evals < 1:
         raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
@@ -685,6 +688,14 @@ def main() -> None:
     journal = Path(args.journal or Path(args.out).with_name(f"{Path(args.out).stem}.{tag}.journal.jsonl"))
     if args.resume and not journal.exists():
         raise UserError(f"--resume: no journal at {journal}")
+    figures = Path(args.figures) if args.figures is not None else Path(args.out).parent
+    refuse_overwrite({"--plan": None if args.archive else args.plan, "--archive": args.archive,
+                      "the policy checkpoint": None if args.archive else source["ckpt"], "--env": args.env},
+                     {"--out": args.out, "its table": Path(args.out).with_suffix(".md"), "--journal": journal,
+                      "--episodes-out": args.episodes_out,
+                      "a heatmap": [figures / f"corrected_{kind}_{tag}.png" for kind in ("archive", "dem")]})
+    if Path(args.out).exists():      # its rows are merged with ours: refuse a file that is not a table now
+        read_metrics_table(args.out)
     t0 = time.time()
     res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
                          seed=args.seed, shared_noise=args.shared_noise, batch=args.batch,
@@ -696,7 +707,7 @@ def main() -> None:
               **({"resumed_episodes": res["replayed_episodes"]} if res["replayed_episodes"] else {})}
     row = {**metrics, **common}
     out = Path(args.out)
-    table = json.loads(out.read_text()) if out.exists() else {}
+    table = read_metrics_table(out) if out.exists() else {}
     table.setdefault(layout.name, {})[method] = row
     if method == METHOD:
         table[layout.name].pop(WALKED_METHOD, None)      # a plan without walks leaves no stale row behind
@@ -704,7 +715,7 @@ def main() -> None:
         table[layout.name][WALKED_METHOD] = {**subset_metrics(layout, cells, res, walked, args.aggregate), **common}
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps(table, indent=2) + "\n"))
     write_table(table, out.with_suffix(".md"))
-    written = plot_heatmaps(layout, archive, dem_grid, Path(args.figures), tag)
+    written = plot_heatmaps(layout, archive, dem_grid, figures, tag)
     if args.episodes_out:
         save_episodes(args.episodes_out, cells, targets, res)
         written.append(Path(args.episodes_out))

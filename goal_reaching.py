@@ -18,6 +18,7 @@ import tyro
 
 from envs import AntGoalSims, load_layout, run_cli
 from envs.errors import UserError
+from envs.validation import check_args, refuse_overwrite
 from policy import Agent, atomic_write, load_policy
 
 
@@ -106,7 +107,8 @@ class Args:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
+    refuse_overwrite({"--ckpt": args.ckpt, "--env": args.env}, {"--out": args.out})
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_goals < 1:
         raise UserError("--num-goals must be at least 1")

@@ -27,6 +27,7 @@ from tqdm import tqdm
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
 from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
+from envs.validation import check_args, refuse_overwrite
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
 from policy import Agent, atomic_write, load_policy, read_policy_meta, save_policy, widen
@@ -199,7 +200,7 @@ def parse_args() -> Args:
 
 
 def main() -> None:
-    args = parse_args()
+    args = check_args(parse_args())
     layout = load_layout(args.env)
     for name in ("total_timesteps", "num_envs", "num_steps", "num_minibatches", "update_epochs", "checkpoint_every",
                  "route_cells", "eval_every", "eval_goals", "episode_length", "nthread"):
@@ -228,6 +229,10 @@ def main() -> None:
     run_name = args.run_name or f"{layout.name}__{args.seed}__{int(time.time())}"
     run_dir = Path(args.runs_dir) / run_name
     policy_path, state_path = run_dir / "policy.safetensors", run_dir / "trainer_state.pt"
+    # --resume reads and extends the run's own files; anything else it reads must not be among them
+    refuse_overwrite({"--init-from": None if args.resume else args.init_from, "--env": args.env},
+                     {"the run's policy": policy_path, "its trainer state": state_path,
+                      "its metrics log": run_dir / "metrics.mcap", "its arguments": run_dir / "args.json"})
     if args.resume and not state_path.exists():
         raise UserError(f"--resume: no checkpoint in {run_dir} (give the --run-name of an earlier run)")
     if not args.resume and state_path.exists():

@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout
 from envs.errors import interrupts_deferred
+from envs.validation import check_args, refuse_overwrite
 from mcap_log import McapLogger
 from policy import atomic_write
 
@@ -298,14 +299,15 @@ class QDRun:
     def __init__(self, method: str, args: QDArgs, emitter_batch: int | None = None):
         from ribs.archives import GridArchive
         from ribs.emitters import IsoLineEmitter
-        for name in ("total_env_steps", "batch_size", "init_batch", "slots", "nthread", "checkpoint_every"):
-            if getattr(args, name) < 1:
-                raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
+        check_args(args)
         self.method, self.args = method, args
         self.layout: Layout = load_layout(args.env)
         tag = method.lower().replace("-", "_").replace(" ", "_")
         self.dir = Path(args.runs_dir) / (args.run_name or f"{tag}_{self.layout.name}_{args.seed}")
         self.archive_path, self.state_path = self.dir / "archive.safetensors", self.dir / "state.pt"
+        refuse_overwrite({"--env": args.env}, {"the run's archive": self.archive_path, "its state": self.state_path,
+                                               "its metrics log": self.dir / "metrics.mcap",
+                                               "its arguments": self.dir / "args.json"})
         if args.resume and not self.state_path.exists():
             raise UserError(f"--resume: no checkpoint in {self.dir} (give the --run-name of an earlier run)")
         if not args.resume and self.state_path.exists():

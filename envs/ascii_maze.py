@@ -13,10 +13,12 @@ import math
 import re
 from pathlib import Path
 
-from envs.layout import Layout, LayoutError, layout_from_dict
+from envs.layout import MAX_ARCHIVE_CELLS, Layout, LayoutError, layout_from_dict
+from envs.validation import Range, read_text
 
 WALL_HEIGHT = 1.0
-MAX_ARCHIVE_CELLS = 100 * 100     # larger grids make Dijkstra's probes take hours on 2 cores
+MAX_MAP_BLOCKS = 200              # rows, and blocks per row
+CELL_SIZES = Range(0.1, 100.0)    # m: a block's side
 
 
 def parse_map(text: str, where: str = "map") -> tuple[list[str], float]:
@@ -28,11 +30,17 @@ def parse_map(text: str, where: str = "map") -> tuple[list[str], float]:
         if not s:
             continue
         if s.startswith("#"):
-            m = re.match(r"#\s*cell_size\s*:\s*([0-9.]+)\s*$", s)
+            # a header is a header whatever its value: "# cell_size: -4" is refused, not read as a comment
+            m = re.match(r"#\s*cell_size\b\s*(.*)$", s, re.IGNORECASE)
             if m:
-                cell_size = float(m.group(1))
-                if cell_size <= 0:
-                    raise LayoutError(f"{where}: line {n}: cell_size must be positive")
+                value = re.sub(r"^[:=]\s*", "", m.group(1)).strip()
+                try:
+                    cell_size = float(value)
+                except ValueError:
+                    cell_size = math.nan
+                if not CELL_SIZES.accepts(cell_size):
+                    raise LayoutError(f"{where}: line {n}: cell_size must be a number of metres "
+                                      f"{CELL_SIZES.describe()} (as in '# cell_size: 4'), got {value!r}")
             continue
         s = s.replace(" ", "").replace(",", "")
         bad = set(s) - set("01SG")
@@ -40,6 +48,9 @@ def parse_map(text: str, where: str = "map") -> tuple[list[str], float]:
             raise LayoutError(f"{where}: line {n}: unknown character(s) {''.join(sorted(bad))!r}; "
                               "use 1 (wall), 0 (free), S (start), G (goal)")
         rows.append(s)
+        if len(rows) > MAX_MAP_BLOCKS or len(s) > MAX_MAP_BLOCKS:
+            raise LayoutError(f"{where}: line {n}: a map has at most {MAX_MAP_BLOCKS} rows of at most "
+                              f"{MAX_MAP_BLOCKS} blocks")
     if not rows:
         raise LayoutError(f"{where}: the map has no rows")
     widths = {len(r) for r in rows}
@@ -100,7 +111,5 @@ def map_to_layout_dict(rows: list[str], cell_size: float, name: str, archive_cel
 
 def load_ascii_layout(path: str | Path) -> Layout:
     path = Path(path)
-    if not path.exists():
-        raise LayoutError(f"map file '{path}' does not exist")
-    rows, s = parse_map(path.read_text(), path.name)
+    rows, s = parse_map(read_text(path, "map file", LayoutError), path.name)
     return layout_from_dict(map_to_layout_dict(rows, s, path.stem), where=path.name)

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from envs.errors import UserError
+from envs.validation import Range, is_pair, read_text
 
 LAYOUT_DIR = Path(__file__).parent / "layouts"
 TASK_REWARD_KINDS = ("forward_velocity", "distance_to_target")
@@ -108,34 +109,72 @@ def known_layouts() -> list[str]:
     return sorted(p.stem for p in [*LAYOUT_DIR.glob("*.json"), *LAYOUT_DIR.glob("*.txt")])
 
 
+# Limits of a layout: far beyond any maze an ant walks, near enough that a mistyped number is
+# refused here instead of making numpy allocate a grid of hundreds of GiB or MuJoCo build a world
+# of millions of walls.
+MAX_COORD = 10_000.0            # m: |x|, |y| of every point, bound and wall
+MAX_ARCHIVE_CELLS = 100 * 100   # nx * ny; larger grids make Dijkstra's probes take hours on 2 cores
+MAX_WALLS = 10_000              # walls and boxes, each
+MAX_EPISODE_LENGTH = 1_000_000  # control steps (0.05 s each)
+MAX_SIZE = 1_000.0              # m: a wall's radius, a box's half size or height, a success radius
+MAX_REWARD_OFFSET = 1e6
+
+COORD = Range(-MAX_COORD, MAX_COORD)
+
+
 def _pair(d: dict, key: str, where: str, positive: bool = False) -> tuple[float, float]:
-    v = d.get(key)
-    if (not isinstance(v, (list, tuple)) or len(v) != 2
-            or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v)
-            or not np.all(np.isfinite(v))):
+    v = d.get(key) if isinstance(d, dict) else None
+    if not is_pair(v):
         raise LayoutError(f"{where}: '{key}' must be a list of two finite numbers, got {v!r}")
-    if positive and min(v) <= 0:
-        raise LayoutError(f"{where}: '{key}' must be positive, got {v!r}")
+    if positive and not is_pair(v, Range(0, MAX_SIZE, low_open=True)):
+        raise LayoutError(f"{where}: '{key}' must be positive, at most {MAX_SIZE:g} m, got {v!r}")
+    if not positive and not is_pair(v, COORD):
+        raise LayoutError(f"{where}: '{key}' must be within -{MAX_COORD:g}..{MAX_COORD:g} m, got {v!r}")
     return float(v[0]), float(v[1])
 
 
-def _number(d: dict, key: str, where: str, positive: bool = True) -> float:
-    v = d.get(key)
-    if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v) or (positive and v <= 0):
-        raise LayoutError(f"{where}: '{key}' must be a {'positive ' if positive else ''}number, got {v!r}")
+def _number(d: dict, key: str, where: str, positive: bool = True, limit: float = MAX_SIZE) -> float:
+    v = d.get(key) if isinstance(d, dict) else None
+    rule = Range(0, limit, low_open=True) if positive else Range(-limit, limit)
+    if not rule.accepts(v):
+        raise LayoutError(f"{where}: '{key}' must be a {'positive ' if positive else ''}number "
+                          f"({rule.describe()}), got {v!r}")
     return float(v)
 
 
+def _in_wall(layout: Layout, xy: tuple[float, float]) -> str | None:
+    """The wall or box (as "walls[k]" / "boxes[k]") that the point `xy` lies inside or on, if any."""
+    p = np.asarray(xy, dtype=float)
+    for k, w in enumerate(layout.walls):
+        a, b = np.asarray(w.start), np.asarray(w.end)
+        ab = b - a
+        t = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+        if np.linalg.norm(p - (a + t * ab)) <= w.radius:
+            return f"walls[{k}]"
+    for k, box in enumerate(layout.boxes):
+        if all(abs(p[i] - box.center[i]) <= box.half_size[i] for i in range(2)):
+            return f"boxes[{k}]"
+    return None
+
+
 def layout_from_dict(d: dict, where: str = "layout") -> Layout:
-    """Validate a parsed layout JSON; every problem names the field."""
+    """Validate a parsed layout JSON; every problem names the field and what it accepts."""
     if not isinstance(d, dict):
         raise LayoutError(f"{where}: the top level must be a JSON object")
     for key in ("start", "bounds", "resolution", "episode_length", "task_reward", "reward_offset"):
         if key not in d:
             raise LayoutError(f"{where}: missing field '{key}'")
+    for key in ("name", "description"):
+        if key in d and not isinstance(d[key], str):
+            raise LayoutError(f"{where}: '{key}' must be a string, got {d[key]!r}")
     walls = []
     if not isinstance(d.get("walls", []), list):
         raise LayoutError(f"{where}: 'walls' must be a list")
+    if not isinstance(d.get("boxes", []) or [], list):
+        raise LayoutError(f"{where}: 'boxes' must be a list")
+    for key in ("walls", "boxes"):
+        if len(d.get(key) or []) > MAX_WALLS:
+            raise LayoutError(f"{where}: {len(d[key])} {key}; a layout has at most {MAX_WALLS}")
     for k, w in enumerate(d.get("walls", [])):
         wk = f"{where}: walls[{k}]"
         if not isinstance(w, dict):
@@ -158,28 +197,41 @@ def layout_from_dict(d: dict, where: str = "layout") -> Layout:
     if (not isinstance(res, list) or len(res) != 2
             or not all(isinstance(r, int) and not isinstance(r, bool) and r >= 1 for r in res)):
         raise LayoutError(f"{where}: 'resolution' must be two positive integers [nx, ny], got {res!r}")
+    if res[0] * res[1] > MAX_ARCHIVE_CELLS:
+        raise LayoutError(f"{where}: 'resolution' {res!r} makes {res[0] * res[1]:,} archive cells; at most "
+                          f"{MAX_ARCHIVE_CELLS:,} (e.g. [100, 100]) are planned and evaluated in reasonable time")
     ep = d["episode_length"]
-    if not isinstance(ep, int) or isinstance(ep, bool) or ep < 1:
-        raise LayoutError(f"{where}: 'episode_length' must be a positive integer, got {ep!r}")
+    if not isinstance(ep, int) or isinstance(ep, bool) or not 1 <= ep <= MAX_EPISODE_LENGTH:
+        raise LayoutError(f"{where}: 'episode_length' must be a positive integer (at most "
+                          f"{MAX_EPISODE_LENGTH:,} steps), got {ep!r}")
     tr = d["task_reward"]
     if not isinstance(tr, dict) or tr.get("kind") not in TASK_REWARD_KINDS:
         raise LayoutError(f"{where}: 'task_reward' must be {{\"kind\": one of {list(TASK_REWARD_KINDS)}}}, "
                           f"got {tr!r}")
     target = _pair(tr, "target", f"{where}: task_reward") if tr["kind"] == "distance_to_target" else None
     healthy = _pair(d, "healthy_z", where) if "healthy_z" in d else (0.2, 1.0)
-    if not healthy[0] < healthy[1]:
-        raise LayoutError(f"{where}: 'healthy_z' must be [z_min, z_max] with z_min < z_max")
+    if not 0 <= healthy[0] < healthy[1] <= MAX_SIZE:
+        raise LayoutError(f"{where}: 'healthy_z' must be [z_min, z_max] with 0 <= z_min < z_max <= {MAX_SIZE:g} m, "
+                          f"got {list(healthy)}")
     start = _pair(d, "start", where)
     if not all(low[i] <= start[i] <= high[i] for i in range(2)):
         raise LayoutError(f"{where}: start {start} lies outside the archive bounds low={low} high={high}")
-    return Layout(
+    if target is not None and not all(low[i] <= target[i] <= high[i] for i in range(2)):
+        raise LayoutError(f"{where}: task_reward 'target' {target} lies outside the archive bounds "
+                          f"low={low} high={high}")
+    layout = Layout(
         name=str(d.get("name", where)), walls=tuple(walls), boxes=tuple(boxes), start=start,
         low=low, high=high, resolution=(res[0], res[1]), episode_length=ep, healthy_z=healthy,
         task_reward=tr["kind"], target=target,
-        reward_offset=_number(d, "reward_offset", where, positive=False),
+        reward_offset=_number(d, "reward_offset", where, positive=False, limit=MAX_REWARD_OFFSET),
         success_radius=_number(d, "success_radius", where) if "success_radius" in d else 0.5,
         description=str(d.get("description", "")),
     )
+    for what, point in (("start", start), ("task_reward 'target'", target)):
+        hit = None if point is None else _in_wall(layout, point)
+        if hit:
+            raise LayoutError(f"{where}: {what} {point} lies inside {hit}; it must be on free floor")
+    return layout
 
 
 def load_layout(name_or_path: str | Path | Layout) -> Layout:
@@ -200,11 +252,10 @@ def load_layout(name_or_path: str | Path | Layout) -> Layout:
         if not path.exists():
             raise LayoutError(f"unknown env '{s}': known layouts are {', '.join(known_layouts())}, "
                               "or give a path to a layout .json or an ASCII .txt map")
-    if not path.exists():
-        raise LayoutError(f"layout file '{s}' does not exist")
+    text = read_text(path, "layout file", LayoutError)
     try:
-        d = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        d = json.loads(text)
+    except (json.JSONDecodeError, RecursionError) as e:
         raise LayoutError(f"layout file '{s}' is not valid JSON: {e}") from None
     layout = layout_from_dict(d, where=path.name)
     object.__setattr__(layout, "source", s)

@@ -370,10 +370,12 @@ def test_nan_reward_stops_with_one_line_and_keeps_checkpoint(smoke_run, tmp_path
     run = copy_run(smoke_run, tmp_path / "runs")
     before = {name: (run / name).read_bytes() for name in ("policy.safetensors", "trainer_state.pt")}
     proc = train_subprocess(run.parent, "--run-name", "smoke", "--resume", "--total-timesteps",
-                            str(SMOKE_STEPS + 256), "--reward.goal", "nan")
+                            str(SMOKE_STEPS + 256), "--reward.goal", "1e308")
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     lines = message_lines(proc.stderr)   # stderr also carries tqdm's bar, drawn before the error
+    # and numpy's warnings of the overflow (a coefficient of 1e308 is finite, so the command line takes it)
+    lines = [line for line in lines if "Warning: " not in line and not line.startswith(" ")]
     assert len(lines) == 1 and lines[0].startswith("error: NaN/inf in the PPO loss at step 2,176"), proc.stderr
     assert "the last good checkpoint" in lines[0]
     for name, data in before.items():
@@ -682,7 +684,7 @@ def test_route_goals_show_the_preview_after_the_goal(tmp_path, monkeypatch, smok
     assert meta["reward_config"]["route_progress"] == 10.0
     with pytest.raises(UserError, match="--route-preview needs --route-goals"):
         train(monkeypatch, tmp_path, "--run-name", "alone", "--route-preview")
-    with pytest.raises(UserError, match=r"--route-corner-tolerances must be one or more distances of 0 m or more, got \[-0.1\]"):
+    with pytest.raises(UserError, match=r"--route-corner-tolerances must be numbers 0 or more .*, got \[-0.1\]"):
         train(monkeypatch, tmp_path, "--run-name", "bent", "--route-goals", "--route-corner-tolerances", "-0.1")
     with pytest.raises(UserError, match="was trained with --route-preview: pass it"):
         train(monkeypatch, tmp_path, "--run-name", "forgot", "--env", "ant_walls", "--route-goals",
