@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench report reproduce baselines install clean
+.PHONY: demo test bench report reproduce baselines analysis install clean
 
 $(STAMP): requirements.txt pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -33,8 +33,8 @@ report: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/python dijkstra_planner.py --env ant_trap --frames all --start-seeds 3 --corner-tolerances 0.25 0.4 --route-trials 2 --runoff-routes 6 --hazard-rounds 1   # 3 starts x the ant's 8 symmetries x 2 corner tolerances, chosen by walks and a runoff, then made again with the edges where walks went down priced up (README, "The planner")
 	$(BIN)/python dijkstra_planner.py --env ant_maze --off-axis-cost 1 --turn-cost 1 --hazard-rounds 1   # one frame; rows and columns rather than diagonals, turns priced; every route walked once and the plan made again with the edges where walks went down priced up
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 50 --stall-steps 40 --hold-clearance 0.75   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json --episodes-out results/corrected_episodes_ant_trap.npz
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 50 --stall-steps 40 --hold-clearance 0.75 --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
 	$(BIN)/python report.py
 
 # the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)
@@ -45,3 +45,9 @@ baselines: $(STAMP)
 	$(BIN)/python baselines/pga_me.py --env ant_maze --total-env-steps 2500000 --batch-size 64 --num-pg 32 --init-batch 128
 	for r in map_elites_ant_trap_0 pga_me_ant_trap_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors; done
 	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3; done
+
+# what each method spent on its archive (results/search_cost.*, from the committed results/baselines/) and the new mazes
+# mapped by re-planning only (results/generalization.*, results/plan_<maze>.png; about 6 min on 2 cores)
+analysis: $(STAMP)
+	$(BIN)/python bench/search_cost.py --runs results/baselines/*_0
+	$(BIN)/python bench/generalization.py

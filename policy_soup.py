@@ -1,17 +1,11 @@
 """Average the weights of several fine-tunes of one policy into one policy ("model soup").
 
-`results/study_soup7.safetensors` is such an average: `ft_speedx_wide` (shipped in sessions 12-26) and
-the six fine-tunes of it trained among walls in sessions 12-22, each of which alone lost the trap
-(BENCHMARKS.md, "A soup of the fine-tunes"); the shipped policy, `ft_soup`, is 3M steps of training
-from it. It was made by:
+    python policy_soup.py --ckpts runs/a/policy.safetensors runs/b/policy.safetensors --out runs/soup/policy.safetensors
 
-    python policy_soup.py --out results/study_soup7.safetensors --ckpts results/ft_speedx_wide_policy.safetensors \\
-        results/study_ft_speedx_wide2.safetensors results/study_ft_speedy.safetensors \\
-        results/study_ft_speedz.safetensors results/study_ft_free.safetensors \\
-        results/study_ft_height.safetensors results/study_ft_ct.safetensors
-
-The result is an ordinary checkpoint (`policy.load_policy`): one network, one policy. Its metadata is
-the first checkpoint's, with `soup_of` listing the ingredients and their weights.
+The shipped policy's training chain holds one such average, of a policy and six fine-tunes of it among
+walls (their logs: results/training/10_ft_speedx_wide.mcap, 11_soup_*.mcap), then trained on
+(12_ft_soup.mcap). The result is an ordinary checkpoint (`policy.load_policy`): one network, one
+policy. Its metadata is the first checkpoint's, with `soup_of` listing the ingredients and their weights.
 """
 from __future__ import annotations
 

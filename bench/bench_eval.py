@@ -4,8 +4,8 @@
 
 Routes are taken from results/plan_ant_trap.json, all of them by default: the table's workload, where the
 batch of 256 sims stays full, rather than a few hundred episodes whose last partial batch leaves most sims
-idle (200 routes x 2 measured 0.56-0.60 where all 987 x 4 measured 0.71, session 41). The ceiling is measured in the same run
-(`AntGoalVectorEnv`, 256 envs, 2 threads, random actions), just before and just after the
+idle (200 routes x 2 measured 0.56-0.60 where all 987 x 4 measured 0.71). The ceiling is measured in the same run
+(`mujoco.rollout.Rollout`, 256 sims, 2 threads, random controls), just before and just after the
 evaluation, and the fraction is taken of their mean (`bench_planner.between_ceilings`). Writes bench/results/bench_eval.json.
 """
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from bench.bench_planner import between_ceilings
+from bench.bench_planner import CEILING, between_ceilings
 from eval_corrected import evaluate_routes, open_plan, routes_from_plan
 from policy import atomic_write
 
@@ -40,7 +40,7 @@ def main() -> None:
     rate = res["env_steps"] / wall
     out = {"layout": layout.name, "episodes": episodes, "wall_s": wall, "episodes_per_s": episodes / wall,
            "env_steps": res["env_steps"], "env_steps_per_s": rate, **ceil,
-           "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
+           "fraction_of_ceiling": rate / ceil[CEILING]}
     print(json.dumps(out, indent=2))
     atomic_write(ROOT / "bench" / "results" / "bench_eval.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))

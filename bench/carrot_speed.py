@@ -1,6 +1,6 @@
 """Cruise speed against goal distance: the goal is kept D m ahead of the ant (a carrot on a stick).
 
-    python bench/carrot_speed.py --ckpts results/policy.safetensors results/study_ft_speedy.safetensors
+    python bench/carrot_speed.py --ckpts results/policy.safetensors runs/<run>/policy.safetensors
 
 On the open floor, `--ants` ants each get a fixed random heading; every step the goal is reset to
 the torso's xy plus D m along that heading, so the goal never comes nearer and the ant walks as

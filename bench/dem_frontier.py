@@ -15,7 +15,7 @@ never turned over would give with the same routes. Writes a JSON of the rows and
 against DEM with the paper's point (`--out`, `--png`). The episodes are journaled (`--journal`; `--resume`),
 or read from a saved evaluation of the same plan (`--episodes`, an `eval_corrected.py --episodes-out` file):
 
-    python bench/dem_frontier.py --episodes results/trap_study/ft_axis_plan_evals50_episodes.npz
+    python bench/dem_frontier.py --episodes results/corrected_episodes_ant_trap.npz
 """
 from __future__ import annotations
 

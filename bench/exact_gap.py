@@ -8,9 +8,8 @@ probe's three trials, from the state its source cell was reached in, with their 
 contacts), and a cell's distance is the least over the probes that came into it. Per cell reached by
 every mode: its distance, the probes that came into it and those that succeeded, compared with the
 exact mode's. Prints the cells binned by how much shorter the mode's distance is, with the probes
-each mode spent on them, and writes bench/results/exact_gap_<layout>.json. (Session 10 measured
-async distances 6% shorter than exact ones on AntTrap with `ft_fall`, `bench/bench_planner.py --modes
-async exact`; this asks whether that still holds and whether the extra probes explain it.)
+each mode spent on them, and writes bench/results/exact_gap_<layout>.json: whether the async mode's
+distances are shorter than exact ones, and whether its extra probes explain it.
 """
 from __future__ import annotations
 

@@ -35,9 +35,6 @@ class Args:
     """generated mazes, rooms 'RxC' (seed = index)"""
     cell: float = 4.0
     num_evals: int = 4
-    shared_noise: bool = False
-    """eval_corrected --shared-noise (the protocol before session 6); default: every (cell,
-    evaluation) its own reset noise"""
     contact_cost: float | None = None
     """dijkstra_planner --contact-cost (default: the planner's)"""
     hazard_rounds: int = 0
@@ -93,7 +90,7 @@ def main() -> None:
         (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
         metrics = work / f"metrics_{name}.json"
         sh("eval_corrected.py", "--plan", plan, "--num-evals", str(args.num_evals), "--out", metrics,
-           "--figures", work, *(["--shared-noise"] if args.shared_noise else []))
+           "--figures", work)
         row = json.loads(metrics.read_text())[layout.name]["GCRL + Dijkstra"]
         p = json.loads(plan.read_text())
         reach, slim = reachable_cells(layout), reachable_cells(layout, SLIM_BODY_RADIUS)
@@ -114,10 +111,10 @@ def main() -> None:
     atomic_write(out, lambda tmp: Path(tmp).write_text(json.dumps({"ckpt": args.ckpt, "mazes": rows}, indent=2)))
     lines = ["# Generalization: new mazes by re-planning only", "",
              f"Policy `{args.ckpt}` (trained on `{read_policy_meta(ROOT / args.ckpt)['env']}`); "
-             f"`python bench/generalization.py{' --shared-noise' if args.shared_noise else ''}"
+             "`python bench/generalization.py"
              f"{''.join(' ' + f for f in planner_flags)}`. "
              f"Corrected coverage over {args.num_evals} evaluations per cell"
-             f"{', evaluation k with the same reset noise for every cell' if args.shared_noise else ', each with its own reset noise'}. Reachable cells are judged from "
+             ", each with its own reset noise. Reachable cells are judged from "
              f"the geometry for the ant's measured radius, {ANT_BODY_RADIUS} m with its legs "
              f"(`bench/wall_clearance.py`), and, in brackets, for a slim {SLIM_BODY_RADIUS} m body (torso and "
              "hips), which admits cells closer to walls than the ant reaches.", "",

@@ -5,7 +5,7 @@
 For a baseline run (its metrics.mcap, topic "qd/iteration"): the search's final archive coverage
 and the env steps and wall time at which it first reached 50%, 90% and 100% of it. For
 GCRL + Dijkstra: the shipped policy's training (its config's init_from chain, from the MCAP logs in
-results/) plus the planning time of each results/plan_<env>.json; the policy is trained once for
+results/training/, numbered in training order, and results/policy_metrics.mcap) plus the planning time of each results/plan_<env>.json; the policy is trained once for
 every task. Writes results/search_cost.{json,md}.
 """
 from __future__ import annotations
@@ -31,16 +31,14 @@ class Args:
     runs: tuple[str, ...] = ()
     """baseline run folders (runs/<method>_<env>_<seed>), each with metrics.mcap and archive.safetensors"""
     training_logs: tuple[str, ...] = (
-        "results/base_policy_metrics.mcap", "results/ft_progress5_policy_metrics.mcap",
-        "results/ft_explore_policy_metrics.mcap", "results/study_ft_explore2_metrics.mcap",
-        "results/study_ft_wallshy_metrics.mcap", "results/ft_fall_policy_metrics.mcap",
-        "results/ft_routes3_policy_metrics.mcap", "results/study_ft_speed10_metrics.mcap",
-        "results/study_ft_speedx_metrics.mcap", "results/ft_speedx_wide_policy_metrics.mcap",
-        *(f"results/study_ft_{n}_metrics.mcap" for n in ("speedx_wide2", "speedy", "speedz", "free", "height", "ct")),
-        "results/ft_soup_policy_metrics.mcap", "results/policy_metrics.mcap")
-    """the shipped policy's training: the pretraining, each fine-tune of its config's init_from chain
-    (ft_progress5 ... ft_speedx_wide), the six fine-tunes of ft_speedx_wide whose weight average
-    (policy_soup.py) ft_soup was fine-tuned from, ft_soup, and the last fine-tune (ft_axis)"""
+        *(f"results/training/{n}.mcap" for n in (
+            "01_base", "02_ft_progress5", "03_ft_explore", "04_ft_explore2", "05_ft_wallshy", "06_ft_fall",
+            "07_ft_routes3", "08_ft_speed10", "09_ft_speedx", "10_ft_speedx_wide",
+            *(f"11_soup_ft_{s}" for s in ("speedx_wide2", "speedy", "speedz", "free", "height", "ct")),
+            "12_ft_soup")),
+        "results/policy_metrics.mcap")
+    """MCAP logs of the shipped policy's training, in order: pretraining, the fine-tunes of its init_from chain,
+    the six fine-tunes averaged by policy_soup.py (11_soup_*), the fine-tune of that average, the last one"""
     plans: tuple[str, ...] = ("results/plan_ant_trap.json", "results/plan_ant_maze.json")
     out: str = "results/search_cost.json"
 
@@ -62,9 +60,9 @@ def baseline_cost(run: Path) -> dict:
 
 
 def planning_cost(plan: dict, path: str) -> dict:
-    """A plan's probes (env steps, wall time) and its walks: route trials, runoff and hazard rounds. Plans
-    made since session 40 record the walks' env steps (`walk_env_steps_exact`); for older ones they are
-    bounded by the walks' episodes times the episode length (a fall ends an episode early)."""
+    """A plan's probes (env steps, wall time) and its walks: route trials, runoff and hazard rounds. A plan
+    that records its walks' env steps gives them exactly (`walk_env_steps_exact`); for one that does not they
+    are bounded by the walks' episodes times the episode length (a fall ends an episode early)."""
     trials = plan.get("route_trials") or {}
     parts = [part for part in (trials, trials.get("runoff"), plan.get("hazard")) if part]
     walks = sum(part["episodes"] for part in parts)
@@ -102,9 +100,8 @@ def main() -> None:
              "value. GCRL + Dijkstra: the policy is trained once for every task (its training chain, on the open "
              "floor and then among walls, none of them the tasks' own); each task then costs one plan. All on the "
              "same 2-core CPU. A plan's env steps are its probes' and its walks' (route trials, runoff, hazard rounds; "
-             "for plans made before session 40, \"<=\": their episodes times the episode length). A plan resumed from its journals (`--resume`) "
-             "reports the wall time of its last part only, and, if made before session 40, the env steps of the "
-             "probes that part ran.", "",
+             "\"<=\" where a plan does not record its walks' env steps: their episodes times the episode length). A plan "
+             "resumed from its journals (`--resume`) reports the wall time of its last part only.", "",
              "| method | env | env steps | wall | search coverage | 50% of it at | 90% at | 100% at |",
              "|---|---|---|---|---|---|---|---|"]
     for env, p in out["gcrl"]["planning"].items():

@@ -13,8 +13,7 @@ is placed at the projection of its final xy on the route and counted as `bench/u
 counts a plan's (`tally`): within `--turn-window` m of a turn it is that turn's, else the leg's.
 
 A frame g walks heading h as the policy walks g(h) (`envs.turns.seen_heading`), so the table of the
-policy as it is gives every frame's risk for a route (`envs.turns.route_risk`): this is how
-`dijkstra_planner.py --frame-risk` picks a route's frame.
+policy as it is gives every frame's risk for a route (`envs.turns.route_risk`).
 """
 from __future__ import annotations
 
@@ -49,8 +48,6 @@ class Args:
     """m on either side of a turn whose upsets are the turn's"""
     frame: str = IDENTITY
     """walk the routes through this symmetry (envs/symmetry.py)"""
-    turn_rate: float | None = None
-    """eval_corrected.py --turn-rate (degrees/s); default: off"""
     seed: int = 0
     nthread: int = 2
     out: str | None = None
@@ -81,18 +78,17 @@ def main() -> None:
     steps = int(args.leg * args.legs / 0.05) + 100     # time for a 1 m/s walk (the ant walks these at 1.5-2)
     layout = replace(load_layout("ant_open"), episode_length=steps)
     res = evaluate_routes(agent, layout, routes, args.evals, success_radius=0.3, seed=args.seed,
-                          nthread=args.nthread, turn_rate=args.turn_rate)
+                          nthread=args.nthread)
     upset = res["fell"] | res["flipped"]
     table = turn_table(layout.start, [r.waypoints for r in routes], res["arrival"] >= 0, upset, res["final_xy"],
                        args.turn_window)
     arrived = res["arrival"] >= 0
     median_arrival = float(np.median(res["arrival"][arrived])) if arrived.any() else None
     print(f"{upset.size} walks of {len(routes)} staircases ({args.legs} legs of {args.leg:g} m), frame {args.frame}"
-          + (f", turn rate {args.turn_rate:g} deg/s" if args.turn_rate is not None else "")
           + f": arrived {100 * arrived.mean():.1f}% (median step {median_arrival}), upset {100 * upset.mean():.1f}%\n")
     print_turn_table(table, args.turn_window)
     if args.out:
-        out = {"ckpt": args.ckpt, "frame": args.frame, "turn_rate": args.turn_rate, "evals": args.evals, "leg": args.leg, "legs_per_route": args.legs,
+        out = {"ckpt": args.ckpt, "frame": args.frame, "evals": args.evals, "leg": args.leg, "legs_per_route": args.legs,
                "spacing": args.spacing, "turn_window": args.turn_window, "walks": int(upset.size),
                "arrived": float(arrived.mean()), "median_arrival_step": median_arrival, "upset": float(upset.mean()),
                **table}

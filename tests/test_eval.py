@@ -595,12 +595,12 @@ def test_upset_places_cli_prints_its_tables_and_stops_quietly_on_a_closed_pipe(t
 def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table(tmp_path):
     """The shipped trap plan's committed 50-evaluation episodes, scored by `bench/dem_frontier.py --episodes`:
     no simulation, and the every-cell row is the table's row; the episodes of another plan (the maze's) are refused."""
-    episodes = "results/trap_study/ft_axis_plan_evals50_episodes.npz"
+    episodes = "results/corrected_episodes_ant_trap.npz"
     r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes", episodes,
              "--out", str(tmp_path / "f.json"))
     assert r.returncode == 0, r.stderr
     out = json.loads((tmp_path / "f.json").read_text())
-    table = json.loads((ROOT / "results/trap_study/ft_axis_plan_evals50.json").read_text())["ant_trap"][ec.METHOD]
+    table = json.loads((ROOT / "results/corrected_metrics.json").read_text())["ant_trap"][ec.METHOD]
     rows = {row["subset"]: row for row in out["rows"]}
     every = rows["every mapped cell (the table's row)"]
     assert every["coverage"] == table["coverage"] and every["dem"] == pytest.approx(table["dem"])
@@ -611,5 +611,5 @@ def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table
     assert every["dem"] > kept[0]["dem"] > kept[1]["dem"]
     assert (tmp_path / "f.png").stat().st_size > 1000
     r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes",
-             "results/planner_study/ft_axis_plan_ant_maze_evals5_episodes.npz", "--out", str(tmp_path / "g.json"))
+             "results/corrected_episodes_ant_maze.npz", "--out", str(tmp_path / "g.json"))
     assert r.returncode != 0 and "Traceback" not in r.stderr and "reached cells of" in r.stderr
