@@ -45,9 +45,30 @@ def test_metrics_on_known_results():
     assert m["coverage_of_reachable"] == pytest.approx(2 / m["reachable_cells"])
     assert m["reachable_cells_slim"] > m["reachable_cells"]          # a slim body fits closer to walls
     assert m["coverage_of_reachable_slim"] == pytest.approx(2 / m["reachable_cells_slim"])
-    m_med, _, _ = ec.corrected_metrics(layout, [r.cell for r in routes], {**res, "objective": np.array(
-        [[100.0, 200.0, 0.0], [50, 50, 50], [-10, 10, 500]])[:, :2]}, "median")
-    assert m_med["filled_cells"] == 2
+
+
+def test_the_median_aggregate_scores_each_cell_by_its_middle_episode():
+    """QDax's protocol (`--aggregate median`): each cell's objective and final xy are the median over its
+    episodes. Planted bug it catches: a median computed as a mean (the outlier episodes below move the
+    mean's objective and its end point into another cell, and the median's not)."""
+    layout = load_layout("ant_trap")
+    cells = [(0, 16), (1, 16), (5, 5)]
+    c0, c1, c2 = (layout.cell_center(c) for c in cells)
+    width = (layout.high[0] - layout.low[0]) / layout.resolution[0]
+    # unit 2's third episode ends 3 cells east of its cell with a large objective: the mean end lies a cell east
+    final_xy = np.stack([np.stack([c0, c0 + 0.1, c0]), np.stack([c1, c1, c1]), np.stack([c2, c2, c2 + [3 * width, 0]])])
+    objective = np.array([[100.0, 200.0, 0.0], [50.0, 50.0, 50.0], [-10.0, 10.0, 500.0]])
+    res = {"objective": objective, "final_xy": final_xy, "fell": np.zeros((3, 3), bool),
+           "flipped": np.zeros((3, 3), bool), "arrival": np.zeros((3, 3), int)}
+    offset = layout.reward_offset * layout.episode_length
+    median, archive, _ = ec.corrected_metrics(layout, cells, res, "median")
+    filled = ec.filled_cells(layout, archive)
+    assert filled[0, 16] and filled[1, 16] and filled[5, 5] and filled.sum() == 3
+    assert median["qd_score"] == pytest.approx((100.0 + offset) + (50.0 + offset) + (10.0 + offset))
+    assert median["best"] == pytest.approx(100.0 + offset)
+    mean, archive, _ = ec.corrected_metrics(layout, cells, res, "mean")
+    assert not ec.filled_cells(layout, archive)[5, 5] and ec.filled_cells(layout, archive)[6, 5]
+    assert mean["best"] == pytest.approx(500.0 / 3 + offset)
 
 
 def test_episodes_given_as_nan_are_left_out_of_their_cells_aggregate():
@@ -233,14 +254,33 @@ def tiny_plan(tmp_path_factory):
     return d, ckpt
 
 
-def test_planner_cli_writes_plan_and_png(tiny_plan):
-    d, ckpt = tiny_plan
-    plan = json.loads((d / "plan.json").read_text())
-    assert plan["env"] == "ant_trap" and len(plan["cells"]) == 32 * 32
+def test_planner_cli_maps_a_reduced_trap_with_a_shortest_path_tree(tmp_path):
+    """The shipped policy maps AntTrap's walls on an 8 x 8 grid of 1 m cells (about 10 s): more than half the
+    cells, each with a route from the start whose distance is its parent's plus a positive edge.
+    Planted bug it catches: a plan that holds only the start cell."""
+    d = load_layout("ant_trap").to_dict()
+    d.update(name="trap_8x8", bounds={"low": [0, -4], "high": [8, 4]}, resolution=[8, 8])
+    (tmp_path / "trap_8x8.json").write_text(json.dumps(d))
+    r = _cli("dijkstra_planner.py", "--ckpt", "results/policy.safetensors", "--env", str(tmp_path / "trap_8x8.json"),
+             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.jsonl"))
+    assert r.returncode == 0, r.stderr
+    plan = json.loads((tmp_path / "plan.json").read_text())
+    assert plan["env"] == "trap_8x8" and len(plan["cells"]) == 64
     for key in ("layout", "ckpt", "probes", "env_steps", "wall_time_s", "args"):
         assert key in plan
-    assert sum(c["reached"] for c in plan["cells"]) >= 1
-    assert (d / "plan.png").stat().st_size > 1000
+    reached = {tuple(c["index"]): c for c in plan["cells"] if c["reached"]}
+    assert len(reached) >= 20                       # out of the U and round its walls
+    start = next(c for c in reached.values() if c["parent"] is None)
+    assert start["dist"] == 0.0 and len(start["path"]) == 1
+    for c in reached.values():
+        path = np.array(c["path"])
+        np.testing.assert_allclose(path[0], start["center"])
+        np.testing.assert_allclose(path[-1], c["center"])
+        assert (np.linalg.norm(np.diff(path, axis=0), axis=1) < 1.5).all()      # neighbour to neighbour
+        parent = reached.get(tuple(c["parent"] or ()))
+        if parent is not None:
+            assert c["dist"] > parent["dist"]
+    assert (tmp_path / "plan.png").stat().st_size > 5000
 
 
 def test_eval_cli_writes_metrics(tiny_plan, tmp_path):

@@ -644,9 +644,28 @@ def test_route_goals_refuse_a_resampling_env_and_need_no_walls():
 
 
 def test_route_goals_run_trains(tmp_path, monkeypatch):
+    """A run with --route-goals trains on routes: after every step each env's goal is a waypoint of its
+    current route, routes lead away from their start cells, and the checkpoint says so.
+    Planted bug it catches: --route-goals ignored (the env's own goals, no routes walked)."""
+    from envs.routes import RouteGoals
+    seen = []
+    step = RouteGoals.step
+
+    def spy(self, actions):
+        out = step(self, actions)
+        seen.append((self.wps.copy(), self.last.copy(), self.sims.goals.copy()))
+        return out
+
+    monkeypatch.setattr(RouteGoals, "step", spy)
     train(monkeypatch, tmp_path, "--run-name", "routes", "--env", "ant_walls", "--random-starts",
           "--route-goals", "--route-cells", "6", "--total-timesteps", "256")
-    assert (tmp_path / "routes" / "policy.safetensors").exists()
+    assert len(seen) == 256 // 8                    # every step of the run went through the routes
+    for wps, last, goals in seen:
+        assert np.isclose(wps, goals[:, None]).all(axis=-1).any(axis=1).all()
+        assert (last <= 6).all()
+    assert max(int(last.max()) for _, last, _ in seen) >= 2
+    _, meta = load_policy(tmp_path / "routes" / "policy.safetensors")
+    assert meta["global_step"] == 256
     assert json.loads((tmp_path / "routes" / "args.json").read_text())["route_goals"] is True
 
 

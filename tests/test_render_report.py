@@ -14,17 +14,26 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_render_frames_are_images():
+    """Frames of an episode: images of the scene that change as the ant moves, with the route's goal drawn (red).
+    Planted bug it catches: blank frames (one colour, or the same picture every frame). Skipped only where
+    `mujoco.Renderer` cannot be created (no OpenGL backend)."""
+    import mujoco
+
     import render
     layout = load_layout("ant_trap")
     try:
-        frames = render.render_route(Agent(), layout, Route((0, 0), np.array([[0.5, 0.25], [1.4, 0.25]])), seconds=0.5,
-                                     width=96, height=72, fps=10)
-    except Exception as e:   # no GL backend on this machine: say so rather than fail
-        pytest.skip(f"no OpenGL backend for MuJoCo here ({e})")
+        mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco/>"), 72, 96).close()
+    except Exception as e:
+        pytest.skip(f"mujoco.Renderer cannot be created here ({type(e).__name__}: {e})")
+    frames = render.render_route(Agent(), layout, Route((0, 0), np.array([[0.5, 0.25], [1.4, 0.25]])), seconds=0.5,
+                                 width=96, height=72, fps=10)
     assert len(frames) >= 3
-    f = frames[-1]
-    assert f.shape == (72, 96, 3) and f.dtype == np.uint8
-    assert len(np.unique(f.reshape(-1, 3), axis=0)) > 10
+    for f in frames:
+        assert f.shape == (72, 96, 3) and f.dtype == np.uint8
+        assert len(np.unique(f.reshape(-1, 3), axis=0)) > 10
+    assert any(not np.array_equal(a, b) for a, b in zip(frames, frames[1:]))      # the ant moves
+    red = (frames[-1][..., 0] > 150) & (frames[-1][..., 1] < 80) & (frames[-1][..., 2] < 80)
+    assert red.sum() >= 4                                                          # the goal marker
 
 
 def test_render_unreached_cell_lists_reachable(tmp_path):
