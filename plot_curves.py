@@ -11,6 +11,7 @@ import numpy as np
 import tyro
 
 from envs import UserError, run_cli
+from envs.validation import check_args
 from mcap_log import read_messages
 from policy import atomic_write
 
@@ -65,4 +66,4 @@ class Args:
 
 
 if __name__ == "__main__":
-    run_cli(lambda: (lambda a: plot_learning_curves(a.mcap, a.out))(tyro.cli(Args)))
+    run_cli(lambda: (lambda a: plot_learning_curves(a.mcap, a.out))(check_args(tyro.cli(Args))))

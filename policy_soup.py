@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import tyro
 
 from envs.errors import run_cli
+from envs.validation import check_args, refuse_overwrite
 from policy import average, load_policy, save_policy, soup_weights
 
 
@@ -28,6 +29,7 @@ class Args:
 
 
 def main(args: Args) -> None:
+    refuse_overwrite({"--ckpts": args.ckpts}, {"--out": args.out})
     loaded = [load_policy(c) for c in args.ckpts]
     soup = average([agent for agent, _ in loaded], args.weights)
     weights = soup_weights(len(args.ckpts), args.weights)
@@ -39,4 +41,4 @@ def main(args: Args) -> None:
 
 
 if __name__ == "__main__":
-    run_cli(lambda: main(tyro.cli(Args)))
+    run_cli(lambda: main(check_args(tyro.cli(Args))))

@@ -23,6 +23,7 @@ import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.routes import LOOKAHEAD  # noqa: E402
+from envs.validation import check_args  # noqa: E402
 from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_of_cell  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -116,7 +117,7 @@ def save_gif(frames: list[np.ndarray], path: Path, fps: int) -> None:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     opened = open_plan(args.plan, args.ckpt)
     layout = opened.layout

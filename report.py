@@ -14,6 +14,7 @@ from pathlib import Path
 import tyro
 
 from envs import run_cli
+from envs.validation import check_args
 from policy import atomic_write
 
 ENVS = ("ant_trap", "ant_maze")
@@ -100,7 +101,7 @@ class Args:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     root = Path(args.results)
     text, linked = build_page(root)
     atomic_write(root / "README.md", lambda tmp: Path(tmp).write_text(text))

@@ -30,7 +30,8 @@ from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout
 from envs.errors import interrupts_deferred
-from envs.validation import check_args, refuse_overwrite
+from envs.layout import layout_from_dict
+from envs.validation import COUNT, COUNT0, NON_NEGATIVE, check_args, refuse_overwrite
 from mcap_log import McapLogger
 from policy import atomic_write
 
@@ -233,9 +234,44 @@ def load_archive(path: str | Path) -> tuple[dict, dict]:
         meta = json.loads(raw) if raw else None
     except json.JSONDecodeError:
         meta = None
-    if not meta or meta.get("format") != ARCHIVE_FORMAT or not {"solutions", "objectives", "measures", "cells"} <= set(tensors):
+    if (not isinstance(meta, dict) or meta.get("format") != ARCHIVE_FORMAT
+            or not {"solutions", "objectives", "measures", "cells"} <= set(tensors)):
         raise UserError(f"archive '{path}' is not a baseline archive (written by baselines/map_elites.py or pga_me.py)")
+    check_archive(tensors, meta, f"archive '{path}'")
     return tensors, meta
+
+
+def check_archive(tensors: dict, meta: dict, where: str) -> None:
+    """Refuse (UserError naming `where` and the field) an archive whose metadata or elites do not fit
+    together: the network's sizes, the layout, one cell, descriptor and objective per elite."""
+    for key in ("method", "env"):
+        if not isinstance(meta.get(key), str):
+            raise UserError(f"{where}: metadata '{key}' must be a string, got {meta.get(key)!r}")
+    if meta.get("obs_dim") != POLICY_OBS_DIM or meta.get("act_dim") != ACT_DIM:
+        raise UserError(f"{where}: metadata 'obs_dim' and 'act_dim' must be {POLICY_OBS_DIM} and {ACT_DIM}, "
+                        f"got {meta.get('obs_dim')!r} and {meta.get('act_dim')!r}")
+    hidden = meta.get("hidden")
+    if not (isinstance(hidden, list) and hidden and all(COUNT.accepts(h) and h <= 65_536 for h in hidden)):
+        raise UserError(f"{where}: metadata 'hidden' must be a list of layer sizes (whole numbers 1..65,536), got {hidden!r}")
+    for key in ("iteration", "env_steps"):
+        if not (isinstance(meta.get(key), int) and COUNT0.accepts(meta[key])):
+            raise UserError(f"{where}: metadata '{key}' must be a whole number, 0 or more, got {meta.get(key)!r}")
+    if not NON_NEGATIVE.accepts(meta.get("wall_time_s")):
+        raise UserError(f"{where}: metadata 'wall_time_s' must be a number of seconds, 0 or more, got {meta.get('wall_time_s')!r}")
+    layout = layout_from_dict(meta.get("layout"), f"{where}: metadata layout")
+    n = len(tensors["solutions"])
+    shapes = {"solutions": (n, MLPPolicies(POLICY_OBS_DIM, ACT_DIM, tuple(hidden)).dim), "objectives": (n,),
+              "measures": (n, 2), "cells": (n, 2)}
+    for key, shape in shapes.items():
+        t = np.asarray(tensors[key])
+        if t.shape != shape:
+            raise UserError(f"{where}: '{key}' has shape {t.shape}, the archive's {n} elites need {shape}")
+        if key == "cells":
+            if t.dtype.kind not in "iu" or (n and not ((t >= 0).all() and (t < np.asarray(layout.resolution)).all())):
+                raise UserError(f"{where}: 'cells' must be whole cell indices within the {layout.resolution[0]}x"
+                                f"{layout.resolution[1]} grid")
+        elif t.dtype.kind != "f" or not np.isfinite(t).all():
+            raise UserError(f"{where}: '{key}' must hold finite numbers")
 
 
 def archive_policies(meta: dict) -> MLPPolicies:

@@ -21,6 +21,7 @@ import torch
 import tyro
 
 from envs import AntGoalSims, load_layout, run_cli
+from envs.validation import check_args
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -68,7 +69,7 @@ def carrot_run(agent, distance: float, ants: int, steps: int, seed: int,
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     half = args.steps // 2
     out = {"ants": args.ants, "steps": args.steps, "milestone_m": args.milestone, "policies": {}}

@@ -21,6 +21,7 @@ import numpy as np
 import tyro
 
 from envs import Layout, UserError, load_layout, run_cli
+from envs.validation import check_args
 from eval_corrected import arrived_units, descriptor_errors, load_plan, route_legs, routes_from_plan
 from policy import atomic_write
 
@@ -124,7 +125,7 @@ def compare_routes(routes: list[dict], cells: list, layout: Layout) -> str:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     layout = load_layout(args.env)
     a, b = (per_cell(load_episodes(p), layout) for p in args.episodes)
     common = sorted(set(a) & set(b))

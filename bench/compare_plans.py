@@ -24,6 +24,7 @@ import tyro
 from dijkstra_planner import neighbour_offsets
 from envs import Layout, run_cli
 from envs.ground_truth import cell_graph
+from envs.validation import check_args
 from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan
 
 
@@ -64,7 +65,7 @@ def ground_truth_lengths(layout: Layout, radius: float, margin: int = 2) -> np.n
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     opened = [open_plan(p, args.ckpt) for p in args.plans]
     layout = opened[0].layout

@@ -27,6 +27,7 @@ import tyro
 from envs import run_cli
 from envs.ground_truth import reachable_cells
 from envs.layout import layout_from_dict
+from envs.validation import check_args
 from eval_corrected import LOOKAHEAD, corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan
 from policy import atomic_write
 
@@ -69,7 +70,7 @@ def classify(cell_routes: dict, res: dict, filled: np.ndarray, reachable: np.nda
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     opened = open_plan(args.plan, args.ckpt)
     layout = opened.layout

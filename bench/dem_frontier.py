@@ -30,6 +30,7 @@ import tyro
 
 from bench.compare_episodes import plan_episodes
 from envs import UserError, run_cli
+from envs.validation import check_args
 from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,
                             routes_from_plan, subset_metrics, walked_routes)
 from policy import atomic_write
@@ -108,7 +109,7 @@ def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     p = open_plan(args.plan, args.ckpt)
     if walked_routes(p.plan) is None:

@@ -24,6 +24,7 @@ import tyro
 from bench.compare_episodes import KEYS, load_episodes
 from bench.dem_frontier import without_upsets
 from envs import Layout, UserError, load_layout, run_cli
+from envs.validation import check_args
 from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics
 from policy import atomic_write
 
@@ -101,7 +102,7 @@ def plot_curves(curves: dict[str, dict[str, list[dict]]], paper: tuple | None, t
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     layout = load_layout(args.env)
     curves = {}
     for path in args.episodes:

@@ -26,6 +26,7 @@ import torch
 import tyro
 
 from envs import run_cli
+from envs.validation import check_args
 from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,
                             routes_from_plan)
 from policy import atomic_write
@@ -45,7 +46,7 @@ class Args:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     p = open_plan(args.plan, args.ckpt)
     routes = routes_from_plan(p.plan)

@@ -18,9 +18,10 @@ from pathlib import Path
 
 import tyro
 
-from envs import load_layout
+from envs import load_layout, run_cli
 from envs.generate import generate_layout
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
+from envs.validation import check_args
 from policy import atomic_write, read_policy_meta
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,8 +47,8 @@ class Args:
     """dijkstra_planner --turn-cost (0: the planner's default, off)"""
     out: str = "results/generalization.json"
     work: str = "runs/generalization"
-    figures: str = "results"
-    """folder for the plan_<maze>.png drawings"""
+    figures: str | None = None
+    """folder for the plan_<maze>.png drawings; default: the folder of --out"""
 
 
 def pct(a: int, b: int) -> str:
@@ -63,7 +64,7 @@ def sh(*cmd: str | Path) -> None:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     work = ROOT / args.work
     work.mkdir(parents=True, exist_ok=True)
     mazes = [(n, n) for n in args.novel]
@@ -86,8 +87,9 @@ def main() -> None:
            *([] if args.contact_cost is None else ["--contact-cost", str(args.contact_cost)]),
            *planner_flags)
         plan_time = time.time() - t0
-        (ROOT / args.figures).mkdir(parents=True, exist_ok=True)
-        (ROOT / args.figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
+        figures = ROOT / (args.figures or Path(args.out).parent)
+        figures.mkdir(parents=True, exist_ok=True)
+        (figures / f"plan_{name}.png").write_bytes(plan.with_suffix(".png").read_bytes())
         metrics = work / f"metrics_{name}.json"
         sh("eval_corrected.py", "--plan", plan, "--num-evals", str(args.num_evals), "--out", metrics,
            "--figures", work)
@@ -132,4 +134,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

@@ -18,6 +18,7 @@ import tyro
 
 from baselines.elites import load_archive
 from envs import UserError, run_cli
+from envs.validation import check_args
 from mcap_log import read_messages
 from policy import atomic_write
 
@@ -86,7 +87,7 @@ def training_cost(logs: tuple[str, ...]) -> dict:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     out = {"gcrl": {"training": training_cost(args.training_logs), "planning": {}}, "baselines": {}}
     for p in args.plans:
         plan = json.loads((ROOT / p).read_text())

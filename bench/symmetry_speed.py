@@ -22,6 +22,7 @@ import tyro
 from bench.carrot_speed import carrot_run
 from envs import run_cli
 from envs.symmetry import FRAMES, FramedAgent
+from envs.validation import check_args
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -41,7 +42,7 @@ class Args:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     headings = (np.arange(args.ants) + 0.5) * 2 * np.pi / args.ants

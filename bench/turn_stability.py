@@ -28,6 +28,7 @@ import tyro
 from envs import load_layout, run_cli
 from bench.upset_places import print_turn_table, turn_table
 from envs.symmetry import IDENTITY
+from envs.validation import check_args
 from eval_corrected import Route, evaluate_routes
 from policy import atomic_write, load_policy
 
@@ -69,7 +70,7 @@ def staircase(first: int, second: int, leg: float, legs: int, spacing: float) ->
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     pairs = [(a, (a + d) % 4) for a in range(4) for d in (1, 3)]   # every perpendicular pair, either way first

@@ -33,6 +33,7 @@ from envs import Layout, UserError, run_cli
 from envs.ground_truth import wall_clearance
 from envs.layout import layout_from_dict
 from envs.turns import HEADINGS, SIDES, TURN_DEGREES, route_turns
+from envs.validation import check_args
 from eval_corrected import load_plan, route_legs, routes_from_plan
 from policy import atomic_write
 
@@ -277,7 +278,7 @@ def plot_upsets(layout: Layout, res: dict, path: Path, title: str) -> None:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
     ep = load_episodes(args.episodes)

@@ -23,6 +23,7 @@ import tyro
 from envs import AntGoalSims, run_cli
 from envs.ground_truth import wall_clearance
 from envs.layout import layout_from_dict
+from envs.validation import check_args
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,7 +56,7 @@ def wall_layout():
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     layout = wall_layout()

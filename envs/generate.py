@@ -19,6 +19,7 @@ import tyro
 from envs.ascii_maze import map_to_layout_dict
 from envs.errors import UserError, run_cli
 from envs.layout import LAYOUT_DIR, layout_from_dict
+from envs.validation import check_args
 
 
 def maze_rows(rooms_y: int, rooms_x: int, seed: int) -> list[str]:
@@ -68,7 +69,7 @@ class Args:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     m = re.fullmatch(r"(\d+)x(\d+)", args.size)
     if not m or min(int(m.group(1)), int(m.group(2))) < 1:
         raise UserError(f"--size must look like 6x6 (rooms along y and x), got {args.size!r}")

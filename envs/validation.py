@@ -37,13 +37,15 @@ class Range:
     low_open: bool = False
     high_open: bool = False
     integer: bool = False
+    infinite: bool = False
+    """also accept -inf and inf where the bounds allow them (an option whose infinity means "no limit")"""
 
     def accepts(self, v) -> bool:
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             return False
         if self.integer and not isinstance(v, int):
             return False
-        if not math.isfinite(v):
+        if math.isnan(v) or (math.isinf(v) and not self.infinite):
             return False
         if self.low is not None and (v <= self.low if self.low_open else v < self.low):
             return False
@@ -72,7 +74,7 @@ class Range:
 
     def refusal(self, v) -> str:
         """What is accepted, told to someone who gave `v`: the bound it broke first."""
-        if not _is_number(v) or not math.isfinite(v):
+        if not _is_number(v) or math.isnan(v) or (math.isinf(v) and not self.infinite):
             return f"a finite number ({self.describe()})"
         if self.integer and not isinstance(v, int):
             return f"a whole number ({self.describe()})"
@@ -155,7 +157,7 @@ OPTION_RANGES: dict[str, Range] = {
     "goal_bins": Range(0, 1e6), "inside_shares": FRACTION, "lengths": DISTANCE, "radii": DISTANCE,
     "offsets": DISTANCE0, "leg": DISTANCE, "legs": COUNT, "spacing": DISTANCE, "straight": DISTANCE0,
     "tolerance": DISTANCE0, "stall_move": DISTANCE0, "turn_degrees": Range(0, 180), "turn_window": DISTANCE0,
-    "min_clearance": Range(-1e3, 1e3), "ours_iterations": COUNT, "physics_seconds": Range(0, 1e5, low_open=True),
+    "min_clearance": Range(high=1e3, infinite=True), "ours_iterations": COUNT, "physics_seconds": Range(0, 1e5, low_open=True),
     "sb3_steps": COUNT,
 }
 
