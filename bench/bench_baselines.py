@@ -2,8 +2,8 @@
 
     python bench/bench_baselines.py [--layouts ant_trap --batch 256 --slots 128 --rounds 3]
 
-In one run per layout: the 2-thread ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from
-bench_env.py), then `evaluate_policies` of `batch` different 128-128 MLP policies (one episode
+In one run per layout: the 2-thread ceiling (`mujoco.rollout.Rollout`, 256 sims, random controls,
+from bench_env.py), then `evaluate_policies` of `batch` different 128-128 MLP policies (one episode
 each, one batched matrix product per layer per step) in `slots` sims, `rounds` times, twice: as
 the baselines run it (2 lanes of slots / 2 sims, one thread each, `make_lanes`) and as one set of
 sims stepped in lock-step by a 2-thread pool. A fallen ant's episode ends and its slot starts the
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from baselines.elites import MLPPolicies, evaluate_policies, make_lanes
-from bench.bench_planner import ceilings
+from bench.bench_planner import CEILING, ceilings
 from envs import AntGoalSims, load_layout
 from policy import atomic_write
 
@@ -57,9 +57,9 @@ def main() -> None:
             r = out[name][mode] = {
                 "policies_per_batch": a.batch, "slots": slots, "evaluations": evals, "wall_s": wall,
                 "evaluations_per_s": evals / wall, "env_steps": steps, "env_steps_per_s": steps / wall,
-                "mean_episode_steps": steps / evals, "fraction_of_ceiling": steps / wall / ceil["vector_env_2threads"]}
+                "mean_episode_steps": steps / evals, "fraction_of_ceiling": steps / wall / ceil[CEILING]}
             print(f"| {name} | {mode} | {a.batch} | {slots} | {r['evaluations_per_s']:.1f} | "
-                  f"{r['mean_episode_steps']:.0f} | {r['env_steps_per_s']:,.0f} | {ceil['vector_env_2threads']:,.0f} | "
+                  f"{r['mean_episode_steps']:.0f} | {r['env_steps_per_s']:,.0f} | {ceil[CEILING]:,.0f} | "
                   f"{r['fraction_of_ceiling']:.2f} |", flush=True)
     atomic_write(ROOT / "bench" / "results" / "bench_baselines.json",
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))

@@ -2,16 +2,20 @@
 
   (a) raw      one thread, `mujoco.mj_step(m, d, nstep=5)` on the env's own model, random controls:
                the per-core physics ceiling, no env logic at all;
-  (b) rollout  `mujoco.rollout.Rollout(nthread)` stepping the same batch (the alternative to the
-               env's thread pool; stateless: every call zeroes the solver warmstart);
-  (c) native   `AntGoalVectorEnv` (thread pool over MjData) with random actions, several sizes;
+  (b) rollout  `mujoco.rollout.Rollout(nthread)` stepping the same batch, one call per env step:
+               MuJoCo's own multi-threaded rollout speed, the ceiling every path is measured against;
+  (c) native   `AntGoalVectorEnv` (`mujoco.batch` under it) with random actions, at the same batches
+               and threads as (b): observations, rewards, resets and autoreset included;
   (d) sync     `gymnasium.vector.SyncVectorEnv` of 8 `AntGoalEnv`.
 
 Every measurement resets an ant whose torso leaves the layout's healthy z range, as the envs do.
-Prints a markdown table with the ratios to (a) and (d), and writes bench/results/bench_env.json.
-Other processes on the machine make the absolute numbers noisy; compare ratios within one run.
+Measurements run round-robin `--repeats` times and report the median, so that a change in the
+machine's load hits all of them alike. Prints a markdown table with each row's ratio to (b) at the
+same batch, to (a) and to (d), and the CPU time per env step (all threads), which depends little on
+other load; writes bench/results/bench_env.json. Targets: (c) >= 0.95 of (b) at batches 256 and 1024,
+and CPU per env step of (c) within 1.1x of (a).
 
-    .venv/bin/python bench/bench_env.py [--layouts ant_maze ant_trap] [--seconds 1] [--repeats 1]
+    python bench/bench_env.py [--layouts ant_maze ant_trap] [--seconds 2] [--repeats 3]
 """
 from __future__ import annotations
 
@@ -42,22 +46,21 @@ NPOOL = 8      # distinct random action batches, cycled, so that drawing them is
 Stepper = tuple[Callable[[], None], int]   # (one call, env steps it makes)
 
 
-def timed(step: Callable[[], None], env_steps: int, seconds: float) -> tuple[float, float, float]:
+def timed(step: Callable[[], None], env_steps: int, seconds: float) -> tuple[float, float]:
     """Call `step` (which makes `env_steps` env steps) for about `seconds`.
 
     Returns (env steps/s of wall time, CPU microseconds per env step summed over all of this
-    process's threads, CPU microseconds per env step of the calling thread alone). The CPU costs
-    hardly depend on what else runs on the machine, where the throughput depends on the cores we
-    got; the calling thread's share is the serial part that worker threads cannot overlap.
+    process's threads). The CPU cost hardly depends on what else runs on the machine, where the
+    throughput depends on the cores we got.
     """
     step()                                   # warm-up: first-touch allocation, thread start
-    calls, t0, c0, m0 = 0, time.perf_counter(), time.process_time(), time.thread_time()
+    calls, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         step()
         calls += 1
-    wall, cpu, main = time.perf_counter() - t0, time.process_time() - c0, time.thread_time() - m0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     n = calls * env_steps
-    return n / wall, cpu / n * 1e6, main / n * 1e6
+    return n / wall, cpu / n * 1e6
 
 
 def raw_stepper(layout, rng, chunk: int = 64) -> Stepper:
@@ -79,7 +82,8 @@ def raw_stepper(layout, rng, chunk: int = 64) -> Stepper:
 
 
 def rollout_stepper(layout, rng, n: int, nthread: int) -> Stepper:
-    """(b) One `Rollout.rollout` call per env step of the batch (n, nstep = 5), controls held."""
+    """(b) One `Rollout.rollout` call per env step of the batch (n, nstep = 5), controls held. Rollout is
+    stateless: every call starts the solver from a zero warmstart (the env carries it over)."""
     m = build_model(layout)
     spec = mujoco.mjtState.mjSTATE_FULLPHYSICS             # what rollout takes and returns
     d0 = mujoco.MjData(m)
@@ -143,48 +147,46 @@ def bench_layout(name: str, sizes: list[int], nthread: int, seconds: float, repe
     rows["sync_8"] = dict(what="SyncVectorEnv x AntGoalEnv", batch=8, threads=1,
                           make=partial(sync_stepper, layout, rng))
     steppers = {key: row.pop("make")() for key, row in rows.items()}
-    samples: dict[str, list[tuple[float, float, float]]] = {key: [] for key in rows}
+    samples: dict[str, list[tuple[float, float]]] = {key: [] for key in rows}
     for _ in range(repeats):
         for key, (step, env_steps) in steppers.items():
             samples[key].append(timed(step, env_steps, seconds))
     for key, row in rows.items():
-        rate, cpu, main = np.median(samples[key], axis=0)
-        row.update(steps_per_s=float(rate), cpu_us_per_step=float(cpu), main_thread_cpu_us_per_step=float(main),
-                   samples=samples[key])
+        rate, cpu = np.median(samples[key], axis=0)
+        row.update(steps_per_s=float(rate), cpu_us_per_step=float(cpu), samples=samples[key])
     raw, sync = rows["raw"], rows["sync_8"]
     for row in rows.values():
-        row.update(vs_raw=row["steps_per_s"] / raw["steps_per_s"], vs_sync=row["steps_per_s"] / sync["steps_per_s"])
-        # With `threads` free cores: the calling thread's work stays serial, the rest splits evenly
-        # (Amdahl). A projection from CPU costs, robust to other load; not a measurement.
-        serial = row["main_thread_cpu_us_per_step"]
-        free_us = serial + (row["cpu_us_per_step"] - serial) / row["threads"]
-        row.update(projected_vs_raw=raw["cpu_us_per_step"] / free_us,
-                   projected_vs_sync=sync["cpu_us_per_step"] / free_us)
+        ceiling = rows.get(f"rollout_{row['batch']}")
+        row.update(vs_rollout=row["steps_per_s"] / ceiling["steps_per_s"] if ceiling else None,
+                   vs_raw=row["steps_per_s"] / raw["steps_per_s"], vs_sync=row["steps_per_s"] / sync["steps_per_s"],
+                   cpu_vs_raw=row["cpu_us_per_step"] / raw["cpu_us_per_step"])
     return rows
 
 
 def markdown(results: dict) -> str:
-    lines = ["| layout | measurement | batch | threads | env steps/s | x raw 1-core | x SyncVectorEnv "
-             "| CPU us / env step (all threads / main) | projected on free cores: x raw, x Sync |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| layout | measurement | batch | threads | env steps/s | x rollout (same batch) | x raw 1-core "
+             "| x SyncVectorEnv | CPU us / env step | CPU x raw |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         for row in rows.values():
+            vs_rollout = "" if row["vs_rollout"] is None else f"{row['vs_rollout']:.2f}"
             lines.append(f"| {name} | {row['what']} | {row['batch']} | {row['threads']} | {row['steps_per_s']:,.0f} "
-                         f"| {row['vs_raw']:.2f} | {row['vs_sync']:.2f} "
-                         f"| {row['cpu_us_per_step']:.0f} / {row['main_thread_cpu_us_per_step']:.0f} "
-                         f"| {row['projected_vs_raw']:.2f}, {row['projected_vs_sync']:.2f} |")
+                         f"| {vs_rollout} | {row['vs_raw']:.2f} | {row['vs_sync']:.2f} "
+                         f"| {row['cpu_us_per_step']:.0f} | {row['cpu_vs_raw']:.2f} |")
     return "\n".join(lines)
 
 
 def targets(results: dict) -> list[str]:
-    """The issue's targets, checked on the best native size per layout."""
+    """Issue targets per layout and batch: the vector env >= 0.95 of the rollout ceiling, CPU <= 1.1x raw."""
     out = []
     for name, rows in results.items():
-        best = max((r for k, r in rows.items() if k.startswith("native_")), key=lambda r: r["steps_per_s"])
-        for key, goal, label in (("vs_raw", 1.5, "the raw single-core ceiling"), ("vs_sync", 5.0, "SyncVectorEnv x8")):
-            out.append(f"{name}: native (batch {best['batch']}) = {best[key]:.2f}x {label} measured "
-                       f"(target >= {goal}x: {'met' if best[key] >= goal else 'NOT met'}); "
-                       f"projected on {best['threads']} free cores {best['projected_' + key]:.2f}x")
+        for key, row in rows.items():
+            if not key.startswith("native_"):
+                continue
+            out.append(f"{name} batch {row['batch']}: vector env = {row['vs_rollout']:.2f} of the rollout ceiling "
+                       f"(target >= 0.95: {'met' if row['vs_rollout'] >= 0.95 else 'NOT met'}); CPU per env step "
+                       f"{row['cpu_vs_raw']:.2f}x the raw loop's (target <= 1.1: "
+                       f"{'met' if row['cpu_vs_raw'] <= 1.1 else 'NOT met'})")
     return out
 
 
@@ -201,7 +203,7 @@ def main() -> None:
     p.add_argument("--layouts", nargs="+", default=["ant_maze", "ant_trap"])
     p.add_argument("--seconds", type=float, default=1.0, help="duration of each measurement (s)")
     p.add_argument("--repeats", type=int, default=1, help="round-robin passes; the median is reported")
-    p.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024], help="native / rollout batch sizes")
+    p.add_argument("--sizes", type=int, nargs="+", default=[256, 1024], help="native / rollout batch sizes")
     p.add_argument("--nthread", type=int, default=2)
     p.add_argument("--out", type=Path, default=OUT)
     a = p.parse_args()

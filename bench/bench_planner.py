@@ -5,8 +5,8 @@
 In one run per layout: a full plan with the shipped policy in each of `--modes` (async, the
 default, and frontier, which waits for each round's probes; add `exact` to compare every mode's
 distances with one-node-at-a-time Dijkstra), each timed between two measurements of the 2-thread
-ceiling (`AntGoalVectorEnv`, 256 envs, random actions, from bench_env.py; the fraction is of their
-mean), with the planner's default settings (`--plain`: one trial per
+ceiling (`mujoco.rollout.Rollout`, 256 sims, 2 threads, random controls, from bench_env.py; the
+fraction is of their mean), with the planner's default settings (`--plain`: one trial per
 probe, edge cost = length, no contact cost). Writes bench/results/bench_planner.json (`_plain.json`).
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bench.bench_env import native_stepper, raw_stepper, timed
+from bench.bench_env import native_stepper, raw_stepper, rollout_stepper, timed
 import dijkstra_planner as dp
 from envs import AntGoalSims, load_layout
 from policy import atomic_write, load_policy
@@ -28,9 +28,15 @@ from policy import atomic_write, load_policy
 ROOT = Path(__file__).resolve().parents[1]
 
 
+CEILING = "rollout_2threads"   # the denominator of every fraction: MuJoCo's rollout of 256 sims on 2 threads
+
+
 def ceilings(layout, seconds: float) -> dict:
+    """The physics ceilings on `layout`, env steps/s: one thread's raw loop, MuJoCo's rollout of 256 sims
+    on 2 threads (the ceiling), and the vector env at the same batch and threads."""
     rng = np.random.default_rng(0)
     return {"raw_1thread": timed(*raw_stepper(layout, rng), seconds)[0],
+            CEILING: timed(*rollout_stepper(layout, rng, 256, 2), seconds)[0],
             "vector_env_2threads": timed(*native_stepper(layout, rng, 256, 2), seconds)[0]}
 
 
@@ -45,7 +51,7 @@ def between_ceilings(layout, seconds: float, run):
     wall = time.perf_counter() - t0
     after = ceilings(layout, seconds)
     ceil = {k: (before[k] + after[k]) / 2 for k in before}
-    ceil.update(ceiling_before=before["vector_env_2threads"], ceiling_after=after["vector_env_2threads"])
+    ceil.update(ceiling_before=before[CEILING], ceiling_after=after[CEILING])
     return result, wall, ceil
 
 
@@ -84,9 +90,9 @@ def main() -> None:
                 "env_steps": runner.env_steps, "env_steps_per_s": rate,
                 "mean_busy_slots": runner.env_steps / runner.step_calls,
                 "reached": int(np.isfinite(dists[mode]).sum()),
-                "fraction_of_ceiling": rate / ceil["vector_env_2threads"]}
+                "fraction_of_ceiling": rate / ceil[CEILING]}
             print(f"| {name} | {mode} | {wall:.1f} s | {r['probes']} ({r['probes_per_s']:.0f}/s) | "
-                  f"{r['mean_busy_slots']:.0f} | {rate:,.0f} | {ceil['vector_env_2threads']:,.0f} | "
+                  f"{r['mean_busy_slots']:.0f} | {rate:,.0f} | {ceil[CEILING]:,.0f} | "
                   f"{r['fraction_of_ceiling']:.2f} |", flush=True)
         if "exact" in dists:
             for mode, d in dists.items():

@@ -9,10 +9,12 @@ Measured in one run, in this order:
   physics 1 thread    raw `mj_step(m, d, nstep=5)` loop on one MjData of the ant_open model, random
                       controls: what one core can simulate with no Python env around it.
   physics 2 threads   the same loop in two Python threads, each its own MjData (mj_step releases the GIL).
-  vector env (x2)     `AntGoalVectorEnv(128, nthread=2)` with random actions: the 2-thread ceiling for
-                      any trainer built on this env, rewards and observations included. Measured before
+  rollout (x2)        `mujoco.rollout.Rollout(nthread=2)` stepping 128 sims of the same model, random
+                      controls: the physics ceiling (the denominator of the ratio). Measured before
                       and after our trainer; the mean is the ceiling, so that a load change in between
                       moves both sides of the ratio alike.
+  vector env (x2)     `AntGoalVectorEnv(128, nthread=2)` with random actions (rewards, observations,
+                      autoreset), measured beside the rollout: what any trainer on this env can reach.
   ppo_goal.py         `ppo_goal.main` in this process with its defaults (128 envs x 64 steps, 8 x 1024
                       minibatches, 4 epochs). Steps/s is the `steps_per_second` each update logs to
                       metrics.mcap: rollout collection + GAE + the PPO update, not the goal-reaching
@@ -26,7 +28,7 @@ Measured in one run, in this order:
                       ratio to sb3 is taken against the faster of the two.
 
 Ratios taken in one run stay meaningful on a loaded machine (another job halves every number but
-not their ratios). Targets: ours >= 10x sb3 and >= 0.6 of the 2-thread ceiling. Writes
+not their ratios). Targets: ours >= 10x sb3 and >= 0.7 of the rollout ceiling. Writes
 bench/results/bench_ppo.json (atomically) and prints a markdown table.
 """
 from __future__ import annotations
@@ -51,13 +53,13 @@ import tyro
 ROOT = Path(__file__).resolve().parents[1]
 
 import ppo_goal  # noqa: E402
-from bench.bench_env import native_stepper, timed  # noqa: E402
+from bench.bench_env import native_stepper, rollout_stepper, timed  # noqa: E402
 from envs import load_layout  # noqa: E402
 from envs.model import FRAME_SKIP, build_model  # noqa: E402
 from mcap_log import read_messages  # noqa: E402
 
 TARGET_VS_SB3 = 10.0
-TARGET_VS_CEILING = 0.6
+TARGET_VS_CEILING = 0.7
 
 
 @dataclass
@@ -103,6 +105,11 @@ def raw_physics(seconds: float, nthread: int) -> float:
 def vector_env_random(seconds: float, num_envs: int, nthread: int) -> float:
     """Env steps/s of `AntGoalVectorEnv` (NEXT_STEP autoreset, rewards, observations) with random actions."""
     return timed(*native_stepper(load_layout("ant_open"), np.random.default_rng(0), num_envs, nthread), seconds)[0]
+
+
+def rollout_random(seconds: float, num_envs: int, nthread: int) -> float:
+    """Env steps/s of `mujoco.rollout.Rollout` on the same batch and threads: the physics ceiling."""
+    return timed(*rollout_stepper(load_layout("ant_open"), np.random.default_rng(0), num_envs, nthread), seconds)[0]
 
 
 def ours(iterations: int, num_envs: int, nthread: int) -> dict:
@@ -179,26 +186,32 @@ def main() -> None:
     res["physics_1thread"] = raw_physics(args.physics_seconds, 1)
     print("physics 2 threads ...", file=sys.stderr)
     res["physics_2threads"] = raw_physics(args.physics_seconds, 2)
-    print("vector env, random actions ...", file=sys.stderr)
-    before = vector_env_random(args.physics_seconds, args.num_envs, args.nthread)
+    print("rollout ceiling and vector env, random actions ...", file=sys.stderr)
+    before = rollout_random(args.physics_seconds, args.num_envs, args.nthread)
+    vec_before = vector_env_random(args.physics_seconds, args.num_envs, args.nthread)
     print(f"ppo_goal.py, {args.ours_iterations} iterations ...", file=sys.stderr)
     res["ours"] = ours(args.ours_iterations, args.num_envs, args.nthread)
-    print("vector env, random actions (again) ...", file=sys.stderr)
-    after = vector_env_random(args.physics_seconds, args.num_envs, args.nthread)
-    res["vector_env_random"] = {"steps_per_second": 0.5 * (before + after), "before": before, "after": after}
+    print("rollout ceiling and vector env, random actions (again) ...", file=sys.stderr)
+    vec_after = vector_env_random(args.physics_seconds, args.num_envs, args.nthread)
+    after = rollout_random(args.physics_seconds, args.num_envs, args.nthread)
+    res["rollout_random"] = {"steps_per_second": 0.5 * (before + after), "before": before, "after": after}
+    res["vector_env_random"] = {"steps_per_second": 0.5 * (vec_before + vec_after), "before": vec_before,
+                                "after": vec_after}
     for key, threads in (("sb3_torch_1thread", 1), ("sb3_torch_default_threads", default_threads)):
         print(f"stable-baselines3, {args.sb3_steps} steps, {threads} torch thread(s) ...", file=sys.stderr)
         res[key] = sb3(args.sb3_steps, threads)
     torch.set_num_threads(default_threads)
 
     o = res["ours"]["steps_per_second"]
-    ceiling = res["vector_env_random"]["steps_per_second"]
+    ceiling = res["rollout_random"]["steps_per_second"]
     best_sb3 = max(res["sb3_torch_1thread"]["steps_per_second"], res["sb3_torch_default_threads"]["steps_per_second"])
     ratios = {"ours_vs_sb3": o / best_sb3, "ours_vs_ceiling_2thread": o / ceiling, "ceiling_vs_sb3": ceiling / best_sb3}
     rows = [
         ("raw mj_step, 1 thread (no env)", res["physics_1thread"]),
         ("raw mj_step, 2 threads (no env)", res["physics_2threads"]),
-        (f"AntGoalVectorEnv x{args.num_envs}, {args.nthread} threads, random actions (ceiling)", ceiling),
+        (f"mujoco.rollout.Rollout x{args.num_envs}, {args.nthread} threads, random controls (ceiling)", ceiling),
+        (f"AntGoalVectorEnv x{args.num_envs}, {args.nthread} threads, random actions",
+         res["vector_env_random"]["steps_per_second"]),
         (f"ppo_goal.py end to end ({res['ours']['batch']}/update, "
          f"{res['ours']['collect_fraction']:.0%} collecting)", o),
         ("stable-baselines3 PPO end to end (8 x AntOpen-v0, VecNormalize), 1 torch thread",
