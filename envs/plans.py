@@ -2,7 +2,7 @@
 
 A plan is a JSON object (`dijkstra_planner.py`, `plan_to_json`):
 
-    env             str                      the layout's name
+    env             str                      the layout's name, as the planner was given it
     layout          object                   the layout planned on (envs/layout.py's format)
     ckpt            str                      the policy checkpoint that walked the probes
     cells           list of objects, one per archive cell:
@@ -47,8 +47,6 @@ def check_plan(plan, where: str) -> Layout:
         if not isinstance(plan[key], str) or not plan[key]:
             raise PlanError(f"{where}: '{key}' must be a non-empty string, got {plan[key]!r}")
     layout = layout_from_dict(plan["layout"], f"{where}: layout")
-    if plan["env"] != layout.name:
-        raise PlanError(f"{where}: 'env' is {plan['env']!r} but its layout is named {layout.name!r}")
     if "success_radius" in plan and not Range(0, 1000, low_open=True).accepts(plan["success_radius"]):
         raise PlanError(f"{where}: 'success_radius' must be a number of metres above 0, got {plan['success_radius']!r}")
     cells = plan["cells"]

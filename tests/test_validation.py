@@ -269,7 +269,7 @@ def test_a_plan_is_refused_field_by_field(tmp_path):
         (cell(path=[]), "a reached cell needs a 'path'"),
         (cell(frame="r45"), "'frame' must be one of r0"),
         (cell(corner_tolerance=-1), "'corner_tolerance' must be a number of metres, 0 or more"),
-        ({**base, "env": "ant_maze"}, "'env' is 'ant_maze' but its layout is named 'ant_trap'"),
+        ({**base, "env": 3}, "'env' must be a non-empty string"),
         ({**base, "layout": {**base["layout"], "start": [5.0, 0.0]}}, "layout: start (5.0, 0.0) lies inside walls[0]"),
         ({**base, "success_radius": -1}, "'success_radius' must be a number of metres above 0"),
         ({k: v for k, v in base.items() if k != "cells"}, "missing field 'cells'"),
