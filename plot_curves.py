@@ -11,7 +11,7 @@ import numpy as np
 import tyro
 
 from envs import UserError, run_cli
-from envs.validation import check_args
+from envs.validation import check_args, refuse_overwrite
 from mcap_log import read_messages
 from policy import atomic_write
 
@@ -62,8 +62,16 @@ def plot_learning_curves(mcap_path: str | Path, png: str | Path) -> None:
 class Args:
     mcap: tyro.conf.Positional[str]
     """metrics.mcap of a run"""
-    out: str = "results/learning_curves.png"
+    out: str | None = None
+    """the figure; default: learning_curves.png beside the log"""
+
+
+def main() -> None:
+    args = check_args(tyro.cli(Args))
+    out = args.out or Path(args.mcap).parent / "learning_curves.png"
+    refuse_overwrite({"the log": args.mcap}, {"--out": out})
+    plot_learning_curves(args.mcap, out)
 
 
 if __name__ == "__main__":
-    run_cli(lambda: (lambda a: plot_learning_curves(a.mcap, a.out))(check_args(tyro.cli(Args))))
+    run_cli(main)

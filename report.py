@@ -76,7 +76,7 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
     item("The policy: learning curves and goal reaching",
          "Training return, goals reached per episode, and the mean-action goal-reaching success and speed per\n"
          "distance during training; below, the shipped policy's evaluation over many goals.",
-         "python plot_curves.py runs/<run>/metrics.mcap; python goal_reaching.py --ckpt results/policy.safetensors",
+         "python plot_curves.py runs/<run>/metrics.mcap --out results/learning_curves.png; python goal_reaching.py --ckpt results/policy.safetensors",
          [results / "learning_curves.png"], body)
     gen = results / "generalization.md"
     item("New mazes by re-planning only",
