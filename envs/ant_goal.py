@@ -8,6 +8,7 @@ them out (they need mj_rnePostConstraint). Action (8,): motor commands in [-1, 1
 """
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import gymnasium
@@ -440,6 +441,7 @@ class AntGoalVectorEnv(VectorEnv):
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
         self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._worker = None      # the thread of step_async, made on first use
 
     @property
     def goals(self) -> np.ndarray:
@@ -467,40 +469,64 @@ class AntGoalVectorEnv(VectorEnv):
         return self.sims.observe(), {"goal": self.goals}
 
     def step(self, actions):
-        n = self.num_envs
-        actions = check_action(actions, (n, ACT_DIM))
-        if not self._autoreset.any():   # the common step: every env steps, nothing to scatter
-            obs, reward, terminated, truncated, info = self.sims.step(actions)
-            info["autoreset"] = self._autoreset.copy()
-            self._autoreset = terminated | truncated
+        return self._step(check_action(actions, (self.num_envs, ACT_DIM)), np.arange(self.num_envs))
+
+    def step_async(self, actions, env_idx) -> Future:
+        """Start stepping only envs `env_idx` (sorted, unique) with `actions` (len(env_idx), 8) on the
+        env's worker thread; `.result()` of the returned future is what `step` returns, for those envs.
+
+        While the physics runs (MuJoCo releases the GIL), the caller can compute the actions of
+        another part of the envs: a trainer that steps two halves in turn overlaps its policy's
+        forward pass with the physics. Calls run one at a time, in the order they were made; each
+        env's numbers are those of `step`, whatever the parts.
+        """
+        idx = np.asarray(env_idx, dtype=np.int64)
+        actions = check_action(actions, (len(idx), ACT_DIM))
+        if self._worker is None:
+            self._worker = ThreadPoolExecutor(1, thread_name_prefix="AntGoalVectorEnv")
+        return self._worker.submit(self._step, actions, idx)
+
+    def _step(self, actions: np.ndarray, envs: np.ndarray):
+        """Step envs `envs` (sorted index array) with `actions` (n, 8): NEXT_STEP autoreset for those
+        whose last step ended. Returns obs, reward, terminated, truncated, info for those envs."""
+        n = len(envs)
+        autoreset = self._autoreset[envs]
+        if not autoreset.any():   # the common step: every env steps, nothing to scatter
+            obs, reward, terminated, truncated, info = self.sims.step(actions, envs)
+            info["autoreset"] = autoreset
+            self._autoreset[envs] = terminated | truncated
             return obs, reward, terminated, truncated, info
         obs = np.empty((n, OBS_DIM))
         reward = np.zeros(n)
         terminated = np.zeros(n, dtype=bool)
         truncated = np.zeros(n, dtype=bool)
-        resetting = np.flatnonzero(self._autoreset)
-        stepping = np.flatnonzero(~self._autoreset)
+        resetting = np.flatnonzero(autoreset)
+        stepping = np.flatnonzero(~autoreset)
         # Every key on every step, even one where all envs reset (as all do after a common
         # truncation): reward terms and task_reward are 0 and success False for resetting envs.
         info: dict[str, np.ndarray] = {k: np.zeros(n) for k in REWARD_TERMS + ("task_reward", "distance")}
         info.update({k: np.zeros(n, dtype=bool) for k in ("success", "goal_reached", "wall_contact")})
         info.update({k: np.zeros((n, 2)) for k in ("descriptor", "goal", "xy")})
         if len(stepping):
-            o, r, te, tr, inf = self.sims.step(actions[stepping], stepping)
+            o, r, te, tr, inf = self.sims.step(actions[stepping], envs[stepping])
             obs[stepping], reward[stepping], terminated[stepping], truncated[stepping] = o, r, te, tr
             for k, v in inf.items():
                 info.setdefault(k, np.zeros((n,) + v.shape[1:], dtype=v.dtype))[stepping] = v
         if len(resetting):
             # Resetting envs report their fresh state: start xy, new goal and its distance.
-            self.sims.reset(resetting)
-            obs[resetting] = self.sims.observe(resetting)
-            xy, goal = self.sims.xy(resetting), self.sims.goals[resetting]
+            sims = envs[resetting]
+            self.sims.reset(sims)
+            obs[resetting] = self.sims.observe(sims)
+            xy, goal = self.sims.xy(sims), self.sims.goals[sims]
             info["descriptor"][resetting] = self.layout.clip_to_bounds(xy)
             info["xy"][resetting], info["goal"][resetting] = xy, goal
             info["distance"][resetting] = np.linalg.norm(goal - xy, axis=1)
-        info["autoreset"] = self._autoreset.copy()
-        self._autoreset = terminated | truncated
+        info["autoreset"] = autoreset
+        self._autoreset[envs] = terminated | truncated
         return obs, reward, terminated, truncated, info
 
     def close_extras(self, **kwargs):
+        if self._worker is not None:
+            self._worker.shutdown()
+            self._worker = None
         self.sims.close()

@@ -180,3 +180,25 @@ def test_batched_sims_step_any_subset_in_any_order_like_the_loop():
     np.testing.assert_array_equal(a.get_state(), b.get_state())
     with pytest.raises(ValueError, match="unique"):
         a.step(np.zeros((2, 8)), [1, 1])
+
+
+def test_stepping_parts_asynchronously_equals_stepping_the_whole_env():
+    """`step_async` on two halves in turn (as a trainer overlapping its policy with the physics does)
+    gives every env the numbers `step` gives it, through autoresets."""
+    whole, parts = (AntGoalVectorEnv(10, "ant_trap", max_episode_steps=30) for _ in range(2))
+    whole.reset(seed=1)
+    parts.reset(seed=1)
+    halves = np.array_split(np.arange(10), 2)
+    rng = np.random.default_rng(0)
+    resets = 0
+    for t in range(120):
+        act = rng.uniform(-1, 1, (10, 8)) * 3
+        expected = whole.step(act)
+        got = [f.result() for f in [parts.step_async(act[h], h) for h in halves]]
+        for k in range(4):
+            np.testing.assert_array_equal(expected[k], np.concatenate([g[k] for g in got]), err_msg=f"step {t}")
+        for key in expected[4]:
+            np.testing.assert_array_equal(expected[4][key], np.concatenate([g[4][key] for g in got]), err_msg=key)
+        resets += int(expected[4]["autoreset"].sum())
+    assert resets >= 30
+    parts.close()

@@ -428,8 +428,9 @@ def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
         s.seed(range(5))
         s.reset()
     np.testing.assert_array_equal(plain.goals, sight.goals)
-    # Bounds inside a wall: no start to draw, one clear message instead of a hang.
-    walled_in = _corridor_layout(bounds={"low": [-1, 1.2], "high": [1, 2.8]}, start=[0, 2])
+    # Bounds that hug a wall (no point keeps START_CLEARANCE from it): no start to draw, one clear
+    # message instead of a hang. The layout's own start (0, 0.5) is on free floor, 0.5 m from the face.
+    walled_in = _corridor_layout(bounds={"low": [-1, 0.3], "high": [1, 2.8]}, start=[0, 0.5])
     with pytest.raises(envs.UserError, match="random starts: hardly any point"):
         envs.AntGoalSims(walled_in, 1, random_starts=True).reset()
 
