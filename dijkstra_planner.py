@@ -75,9 +75,9 @@ from typing import Literal
 import numpy as np
 import torch
 import tyro
-from tqdm import tqdm
 
 from envs import AntGoalSims, Layout, UserError, load_layout, run_cli
+from envs.progress import progress_bar
 from envs.routes import CORNER_TOLERANCE, corner_tolerances, heading_charge, segment_projection
 from envs.symmetry import frame_names, in_frame
 from envs.turns import load_turn_table, safest_frame
@@ -506,7 +506,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, mode: 
 
     probes_run = probes_replayed = n_submitted = 0
     t0 = time.time()
-    bar = tqdm(total=nx * ny, unit="cell", desc=f"plan {layout.name}{label}", disable=not progress, dynamic_ncols=True)
+    bar = progress_bar(total=nx * ny, unit="cell", desc=f"plan {layout.name}{label}", disable=not progress)
     try:
         while True:
             popped = pop_ready()

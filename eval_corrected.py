@@ -30,12 +30,12 @@ from typing import Literal
 import numpy as np
 import torch
 import tyro
-from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout, run_cli
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, hold_point, reachable_cells
 from envs.layout import layout_from_dict
 from envs.plans import read_plan
+from envs.progress import progress_bar
 from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, follow_route, preview_points
 from envs.symmetry import IDENTITY, in_frame
 from envs.validation import check_args, read_text, refuse_overwrite
@@ -303,8 +303,7 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
         key = fingerprint(controller.journal_key(), layout.to_dict(), targets, N, seed, shared_noise, sims.num,
                           success_radius)
         log = EpisodeJournal(journal, key, len(episodes), resume)
-    bar = tqdm(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress,
-               dynamic_ncols=True)
+    bar = progress_bar(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress)
     replayed = 0
     try:
         for lo in range(0, len(episodes), sims.num):

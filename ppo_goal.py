@@ -25,6 +25,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
+from envs.progress import progress_bar
 from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
 from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
 from envs.validation import check_args, refuse_overwrite
@@ -328,8 +329,8 @@ def main() -> None:
     last_eval = {}
     done_iteration, done_step = start_iteration - 1, global_step
 
-    bar = tqdm(total=num_iterations * batch_size, initial=global_step, unit="step", unit_scale=True,
-               dynamic_ncols=True, desc=run_name)
+    bar = progress_bar(total=num_iterations * batch_size, initial=global_step, unit="step", unit_scale=True,
+                       desc=run_name)
     try:
         for iteration in range(start_iteration, num_iterations + 1):
             t0 = time.time()

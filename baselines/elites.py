@@ -26,11 +26,11 @@ import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
-from tqdm import tqdm
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError, load_layout
 from envs.errors import interrupts_deferred
 from envs.layout import layout_from_dict
+from envs.progress import progress_bar
 from envs.validation import COUNT, COUNT0, NON_NEGATIVE, check_args, refuse_overwrite
 from mcap_log import McapLogger
 from policy import atomic_write
@@ -370,8 +370,8 @@ class QDRun:
         (self.dir / "args.json").write_text(json.dumps(asdict(args), indent=2, default=str) + "\n")
         self.log = McapLogger(self.dir / "metrics.mcap", resume=args.resume)
         self._t0 = time.time() - self.wall
-        self.bar = tqdm(total=args.total_env_steps, initial=min(self.env_steps, args.total_env_steps), unit="step",
-                        unit_scale=True, dynamic_ncols=True, desc=f"{method} {L.name}")
+        self.bar = progress_bar(total=args.total_env_steps, initial=min(self.env_steps, args.total_env_steps),
+                                unit="step", unit_scale=True, desc=f"{method} {L.name}")
 
     def _load(self) -> None:
         tensors, meta = load_archive(self.archive_path)
