@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from envs import UserError
+from envs.validation import read_text
 from policy import atomic_write
 
 
@@ -70,7 +71,7 @@ class EpisodeJournal:
         self._file = open(self.path, "a")
 
     def _read(self, header: dict) -> list[str]:
-        lines = self.path.read_text().splitlines()
+        lines = read_text(self.path, "--resume: the journal").splitlines()
         try:
             found = json.loads(lines[0]) if lines else None
         except json.JSONDecodeError:
@@ -82,9 +83,13 @@ class EpisodeJournal:
         for line in lines[1:]:
             try:
                 rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue            # the last line of a killed run
-            self.done[int(rec["lo"])] = {k: np.asarray(v) for k, v in rec["results"].items()}
+                lo, results = rec["lo"], rec["results"]
+                batch = {k: np.asarray(v) for k, v in results.items()}
+            except (json.JSONDecodeError, KeyError, TypeError, AttributeError, ValueError):
+                continue            # the last line of a killed run (or a damaged one): its episodes run again
+            if not isinstance(lo, int) or isinstance(lo, bool) or not 0 <= lo < header["episodes"]:
+                continue
+            self.done[lo] = batch
             kept.append(line)
         return kept
 

@@ -249,6 +249,8 @@ def _load(path: str | Path) -> tuple[dict, dict]:
         meta = json.loads(raw)
     except json.JSONDecodeError:
         raise CheckpointError(f"checkpoint '{path}' has corrupt metadata") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"checkpoint '{path}' has corrupt metadata (not a JSON object)")
     return tensors, meta
 
 
@@ -259,7 +261,12 @@ def load_policy(path: str | Path) -> tuple[Agent, dict]:
         raise CheckpointError(f"checkpoint '{path}' is for observations of size {meta.get('obs_dim')} and "
                               f"actions of size {meta.get('act_dim')}; this env has {OBS_DIM} (or "
                               f"{OBS_DIM + PREVIEW_DIM} with the route preview) and {ACT_DIM}")
-    agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]))
+    hidden = meta.get("hidden")
+    if not (isinstance(hidden, list) and hidden
+            and all(isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= 65_536 for h in hidden)):
+        raise CheckpointError(f"checkpoint '{path}': metadata 'hidden' must be a list of layer sizes "
+                              f"(whole numbers 1..65,536), got {hidden!r}")
+    agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(hidden))
     try:
         agent.load_state_dict(tensors)
     except RuntimeError as e:

@@ -7,10 +7,13 @@ turns a left turn into a right one, so the table of one frame gives every frame'
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 
 from envs.errors import UserError
 from envs.symmetry import FRAMES, IDENTITY, Frame
+from envs.validation import read_text
 
 HEADINGS = ("E", "N", "W", "S")   # index h: the heading h quarter turns counter-clockwise from +x
 SIDES = ("left", "right")
@@ -57,8 +60,10 @@ def load_turn_table(path: str) -> dict:
     per_km (4,), turn_window (m); a `UserError` naming the file if it is not one."""
     import json
 
+    if not Path(path).is_file():
+        raise UserError(f"turn table {path} not found: write one with bench/turn_stability.py --out {path}")
     try:
-        t = json.loads(open(path).read())
+        t = json.loads(read_text(path, "turn table"))
         table = {"per_turn": np.array([[t["turns"][f"{h} {s}"]["per_turn"] for s in SIDES] for h in HEADINGS], dtype=float),
                  "per_km": np.array([t["legs"][h]["per_km"] for h in HEADINGS], dtype=float),
                  "turn_window": float(t["turn_window"])}

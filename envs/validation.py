@@ -79,9 +79,9 @@ class Range:
         if self.integer and not isinstance(v, int):
             return f"a whole number ({self.describe()})"
         if self.low is not None and (v <= self.low if self.low_open else v < self.low):
-            return self._low_text() + ("" if self.high is None else f" (and {self._high_text()})")
+            return self._low_text()
         if self.high is not None:
-            return self._high_text() + ("" if self.low is None else f" (and {self._low_text()})")
+            return self._high_text()
         return self.describe()
 
 

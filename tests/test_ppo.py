@@ -703,7 +703,7 @@ def test_route_goals_show_the_preview_after_the_goal(tmp_path, monkeypatch, smok
     assert meta["reward_config"]["route_progress"] == 10.0
     with pytest.raises(UserError, match="--route-preview needs --route-goals"):
         train(monkeypatch, tmp_path, "--run-name", "alone", "--route-preview")
-    with pytest.raises(UserError, match=r"--route-corner-tolerances must be numbers 0 or more .*, got \[-0.1\]"):
+    with pytest.raises(UserError, match=r"--route-corner-tolerances must be numbers 0 or more, got \[-0.1\]"):
         train(monkeypatch, tmp_path, "--run-name", "bent", "--route-goals", "--route-corner-tolerances", "-0.1")
     with pytest.raises(UserError, match="was trained with --route-preview: pass it"):
         train(monkeypatch, tmp_path, "--run-name", "forgot", "--env", "ant_walls", "--route-goals",

@@ -381,7 +381,7 @@ def test_any_value_of_a_training_option_is_taken_or_refused_with_user_error(data
 def test_range_words():
     assert Range(1, integer=True).refusal(0) == "at least 1"
     assert Range(0, low_open=True).refusal(-1.0) == "above 0"
-    assert Range(0, 1).refusal(2.0) == "at most 1 (and 0 or more)"
+    assert Range(0, 1).refusal(2.0) == "at most 1" and Range(0, 1).refusal(-1.0) == "0 or more"
     assert Range(0, 1).refusal(float("nan")) == "a finite number (within 0..1)"
     assert Range(0, 10, integer=True).refusal(1.5) == "a whole number (within 0..10)"
     assert not Range(0, 1).accepts(True) and not Range().accepts("1") and Range().accepts(-1e300)
