@@ -23,7 +23,7 @@ import tyro  # noqa: E402
 
 from envs import AntGoalSims, UserError, run_cli  # noqa: E402
 from envs.routes import LOOKAHEAD  # noqa: E402
-from envs.validation import check_args  # noqa: E402
+from envs.validation import check_args, refuse_overwrite  # noqa: E402
 from eval_corrected import PASS_RADIUS, Route, RouteController, open_plan, route_of_cell  # noqa: E402
 from policy import atomic_write  # noqa: E402
 
@@ -37,7 +37,7 @@ class Args:
     """default: the plan's checkpoint"""
     camera: Literal["top", "chase"] = "top"
     out: str | None = None
-    """default results/video_<env>.gif"""
+    """default: video_<env>.gif beside --plan"""
     seconds: float = 20.0
     """length cap (s of simulated time)"""
     width: int = 320
@@ -121,6 +121,8 @@ def main() -> None:
     torch.set_num_threads(1)
     opened = open_plan(args.plan, args.ckpt)
     layout = opened.layout
+    out = Path(args.out or Path(args.plan).parent / f"video_{layout.name}.gif")
+    refuse_overwrite({"--plan": args.plan, "the policy checkpoint": opened.ckpt}, {"--out": out})
     reached = [c for c in opened.plan["cells"] if c["reached"]]
     if args.cell is None:
         target = max(reached, key=lambda c: c["dist"])
@@ -135,7 +137,6 @@ def main() -> None:
                           width=args.width, height=args.height, fps=args.fps,
                           success_radius=opened.success_radius, lookahead=args.lookahead,
                           seed=args.seed)
-    out = Path(args.out or f"results/video_{layout.name}.gif")
     save_gif(frames, out, args.fps)
     print(f"{out}: {len(frames)} frames to cell {tuple(target['index'])} ({out.stat().st_size / 1e6:.1f} MB)")
 
