@@ -69,7 +69,7 @@ def carrot_run(agent, distance: float, ants: int, steps: int, seed: int,
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("ckpts",), outputs=("out",))
     torch.set_num_threads(1)
     half = args.steps // 2
     out = {"ants": args.ants, "steps": args.steps, "milestone_m": args.milestone, "policies": {}}

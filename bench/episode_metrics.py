@@ -102,7 +102,7 @@ def plot_curves(curves: dict[str, dict[str, list[dict]]], paper: tuple | None, t
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("episodes", "env"), outputs=("figure",))
     layout = load_layout(args.env)
     curves = {}
     for path in args.episodes:

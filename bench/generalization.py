@@ -64,7 +64,7 @@ def sh(*cmd: str | Path) -> None:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("ckpt",), outputs=("out",))
     work = ROOT / args.work
     work.mkdir(parents=True, exist_ok=True)
     mazes = [(n, n) for n in args.novel]

@@ -87,7 +87,7 @@ def training_cost(logs: tuple[str, ...]) -> dict:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("runs", "training_logs", "plans"), outputs=("out",))
     out = {"gcrl": {"training": training_cost(args.training_logs), "planning": {}}, "baselines": {}}
     for p in args.plans:
         plan = json.loads((ROOT / p).read_text())

@@ -42,7 +42,7 @@ class Args:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("ckpt",), outputs=("out",))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     headings = (np.arange(args.ants) + 0.5) * 2 * np.pi / args.ants

@@ -56,7 +56,7 @@ def wall_layout():
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("ckpt",), outputs=("out",))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     layout = wall_layout()

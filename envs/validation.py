@@ -177,19 +177,23 @@ def numeric_options(args, prefix: str = "") -> Iterable[tuple[str, object]]:
             yield prefix + f.name, v
 
 
-def check_args(args, ranges: Mapping[str, Range] | None = None):
+def check_args(args, ranges: Mapping[str, Range] | None = None, inputs: Iterable[str] = (),
+               outputs: Iterable[str] = ()):
     """Refuse (UserError) any numeric option of the parsed Args dataclass `args` outside its declared
-    Range (`ranges`, then OPTION_RANGES; undeclared ones must be finite); returns `args`."""
+    Range (`ranges`, then OPTION_RANGES; undeclared ones must be finite), and any of the path options
+    named in `outputs` that would write over one named in `inputs` (`refuse_overwrite`); returns `args`."""
+    def flag(name: str) -> str:
+        return "--" + name.replace("_", "-")
     table = {**OPTION_RANGES, **(ranges or {})}
     for name, value in numeric_options(args):
         rule = table.get(name, ANY)
-        flag = "--" + name.replace("_", "-")
         for v in value if isinstance(value, (tuple, list)) else (value,):
             if rule.accepts(v):
                 continue
             several = isinstance(value, (tuple, list))
-            raise UserError(f"{flag} must be {'numbers ' if several else ''}{rule.refusal(v)}, "
+            raise UserError(f"{flag(name)} must be {'numbers ' if several else ''}{rule.refusal(v)}, "
                             f"got {list(value) if several else value}")
+    refuse_overwrite({flag(n): getattr(args, n) for n in inputs}, {flag(n): getattr(args, n) for n in outputs})
     return args
 
 
