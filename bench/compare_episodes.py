@@ -125,7 +125,7 @@ def compare_routes(routes: list[dict], cells: list, layout: Layout) -> str:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("episodes", "plans", "env"), outputs=("figure",))
     layout = load_layout(args.env)
     a, b = (per_cell(load_episodes(p), layout) for p in args.episodes)
     common = sorted(set(a) & set(b))

@@ -70,7 +70,7 @@ def classify(cell_routes: dict, res: dict, filled: np.ndarray, reachable: np.nda
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("plan", "ckpt"), outputs=("out",))
     torch.set_num_threads(1)
     opened = open_plan(args.plan, args.ckpt)
     layout = opened.layout

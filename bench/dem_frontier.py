@@ -109,7 +109,7 @@ def plot(rows: list[dict], paper: tuple, title: str, path: Path) -> None:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("plan", "ckpt", "episodes"), outputs=("out", "png", "journal"))
     torch.set_num_threads(1)
     p = open_plan(args.plan, args.ckpt)
     if walked_routes(p.plan) is None:

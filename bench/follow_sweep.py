@@ -46,7 +46,7 @@ class Args:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("plan", "ckpt"), outputs=("out",))
     torch.set_num_threads(1)
     p = open_plan(args.plan, args.ckpt)
     routes = routes_from_plan(p.plan)

@@ -70,7 +70,7 @@ def staircase(first: int, second: int, leg: float, legs: int, spacing: float) ->
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("ckpt",), outputs=("out",))
     torch.set_num_threads(1)
     agent, _ = load_policy(args.ckpt)
     pairs = [(a, (a + d) % 4) for a in range(4) for d in (1, 3)]   # every perpendicular pair, either way first

@@ -278,7 +278,7 @@ def plot_upsets(layout: Layout, res: dict, path: Path, title: str) -> None:
 
 
 def main() -> None:
-    args = check_args(tyro.cli(Args))
+    args = check_args(tyro.cli(Args), inputs=("plan", "episodes"), outputs=("out", "figure"))
     plan = load_plan(args.plan)
     layout = layout_from_dict(plan["layout"], f"plan {args.plan}")
     ep = load_episodes(args.episodes)
