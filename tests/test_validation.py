@@ -30,7 +30,8 @@ SETTINGS = settings(max_examples=150, derandomize=True, deadline=None, database=
 TRAP_PLAN = ROOT / "results" / "plan_ant_trap.json"
 
 # --- random and mutated documents --------------------------------------------------------------
-numbers = st.one_of(st.integers(-10**12, 10**12), st.floats(allow_nan=True, allow_infinity=True),
+numbers = st.one_of(st.floats(-50, 50), st.integers(-50, 50), st.integers(-10**12, 10**12),
+                    st.floats(allow_nan=True, allow_infinity=True),
                     st.sampled_from([0, -1, 1, 0.5, 1e6, 1e308, 2**63, 10**100]))
 json_values = st.recursive(st.none() | st.booleans() | numbers | st.text(max_size=4),
                            lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=4), inner,
@@ -39,12 +40,12 @@ json_values = st.recursive(st.none() | st.booleans() | numbers | st.text(max_siz
 
 
 def mutate(data, doc, edits: int = 3):
-    """A deep copy of the JSON document `doc` with 1..`edits` random edits: a value somewhere replaced
-    by another (a number near it, or any JSON value) or a key deleted."""
+    """A deep copy of the JSON document `doc` with 1..`edits` random edits: a value somewhere (mostly
+    deep inside) replaced by a number or any JSON value, or a key deleted."""
     doc = copy.deepcopy(doc)
     for _ in range(data.draw(st.integers(1, edits))):
         parent, key, node = None, None, doc
-        while isinstance(node, (dict, list)) and node and (parent is None or data.draw(st.booleans())):
+        while isinstance(node, (dict, list)) and node and (parent is None or data.draw(st.integers(0, 4)) > 0):
             keys = list(node) if isinstance(node, dict) else list(range(len(node)))
             parent, key = node, data.draw(st.sampled_from(keys))
             node = parent[key]
@@ -167,7 +168,8 @@ def test_any_file_given_as_a_layout_loads_or_raises_user_error(tmp_path_factory,
 
 
 # --- ASCII maps ----------------------------------------------------------------------------------
-headers = st.one_of(st.none(), numbers.map(str), st.text(max_size=6), st.sampled_from(["-4", "0", "nan", "1.2.3", "inf"]))
+headers = st.one_of(st.none(), st.floats(0.5, 8).map(str), numbers.map(str), st.text(max_size=6),
+                    st.sampled_from(["-4", "0", "nan", "1.2.3", "inf"]))
 
 
 @st.composite
@@ -175,10 +177,11 @@ def maps(draw):
     rows = draw(st.integers(1, 7))
     width = draw(st.integers(1, 7))
     grid = [[draw(st.sampled_from("0001")) for _ in range(width)] for _ in range(rows)]
-    for mark in draw(st.lists(st.sampled_from("SSG"), max_size=3)):
+    marks = "S" * draw(st.sampled_from([1, 1, 1, 0, 2])) + "G" * draw(st.sampled_from([0, 1, 1, 2]))
+    for mark in marks:
         grid[draw(st.integers(0, rows - 1))][draw(st.integers(0, width - 1))] = mark
     lines = ["".join(r) for r in grid]
-    if draw(st.booleans()):                                      # a stray character or a ragged row
+    if draw(st.integers(0, 3)) == 0:                            # a stray character or a ragged row
         k = draw(st.integers(0, rows - 1))
         lines[k] = lines[k] + draw(st.sampled_from(["", "0", "x", " ", ","]))
     header = draw(headers)
