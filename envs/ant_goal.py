@@ -112,6 +112,9 @@ class AntGoalSims:
         self.rngs = [np.random.default_rng() for _ in range(num)]
         self.track_wall_contact = track_wall_contact
         self.batch.reset()
+        # mj_resetData's state, the same for every sim: a reset writes it into the rows directly, with
+        # no call into the batch (whose thread hand-off costs more than a few resets themselves).
+        self._reset_state = self.state[0].copy()
 
     # --- state ---------------------------------------------------------------------------------
     def qpos(self, idx=None) -> np.ndarray:
@@ -136,9 +139,10 @@ class AntGoalSims:
         return self.state[self._idx(idx)]
 
     def set_state(self, states: np.ndarray, idx=None, elapsed_steps: int = 0) -> None:
+        """Write full simulator states (n, state_size) into sims `idx`. The next step starts from them;
+        contacts and sensors describe them only after `forward` (a step recomputes everything)."""
         idx = self._idx(idx)
         self.state[idx] = np.asarray(states, dtype=np.float64).reshape(len(idx), self.state_size)
-        self.forward(idx)
         self.elapsed[idx] = elapsed_steps
 
     def bind(self, name: str) -> np.ndarray:
@@ -253,11 +257,12 @@ class AntGoalSims:
 
     # --- reset and step ------------------------------------------------------------------------
     def reset(self, idx=None, goals=None) -> None:
-        """Reset sims `idx` to the start with reset noise from their own RNGs; new goals."""
+        """Reset sims `idx` to the start with reset noise from their own RNGs; new goals. As with
+        `set_state`, contacts and sensors describe the new state after the next step or `forward`."""
         idx = self._idx(idx)
         m, qpos, qvel = self.model, self._qpos, self._qvel
-        ids = self._batch_ids(idx)
-        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        self._batch_ids(idx)          # refuses repeated indices, as every batch call does
+        self.state[idx] = self._reset_state
         for k, i in enumerate(idx.tolist()):
             rng = self.rngs[i]
             if self.random_starts:
@@ -265,7 +270,6 @@ class AntGoalSims:
             qpos[i, 7:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nq - 7)
             qvel[i, 6:] += rng.uniform(-RESET_NOISE, RESET_NOISE, m.nv - 6)
             self.goals[i] = self._disc_goal(i, qpos[i, :2].copy()) if goals is None else np.asarray(goals)[k]
-        self.batch.forward(ids)
         self.elapsed[idx] = 0
         self.hold_left[idx] = -1
 
