@@ -31,10 +31,10 @@ report: $(STAMP)
 	$(BIN)/python report.py
 
 reproduce: $(STAMP)
-	$(BIN)/python dijkstra_planner.py --env ant_trap --frames all --start-seeds 3 --corner-tolerances 0.25 0.4 --route-trials 2 --runoff-routes 6 --hazard-rounds 1   # 3 starts x the ant's 8 symmetries x 2 corner tolerances, chosen by walks and a runoff, then made again with the edges where walks went down priced up (README, "The planner")
-	$(BIN)/python dijkstra_planner.py --env ant_maze --off-axis-cost 1 --turn-cost 1 --hazard-rounds 1   # one frame; rows and columns rather than diagonals, turns priced; every route walked once and the plan made again with the edges where walks went down priced up
+	$(BIN)/python dijkstra_planner.py --env ant_trap --recipe trap   # 3 starts x the ant's 8 symmetries x 2 corner tolerances, chosen by walks and a runoff, after a hazard round (planner/recipes.py)
+	$(BIN)/python dijkstra_planner.py --env ant_maze --recipe maze   # one frame; rows and columns rather than diagonals, turns priced, one hazard round (planner/recipes.py)
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json --episodes-out results/corrected_episodes_ant_trap.npz
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 50 --stall-steps 40 --hold-clearance 0.75 --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 50 --recipe maze --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
 	$(BIN)/python report.py
 
 # the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)

@@ -12,7 +12,6 @@ probe, edge cost = length, no contact cost). Writes bench/results/bench_planner.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -23,6 +22,8 @@ import torch
 from bench.bench_env import native_stepper, raw_stepper, rollout_stepper, timed
 import dijkstra_planner as dp
 from envs import AntGoalSims, load_layout
+from planner.edge_costs import EdgeCosts
+from planner.recipes import RECIPES
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -69,7 +70,7 @@ def main() -> None:
     agent, _ = load_policy(a.ckpt)
     cfg = dp.Args()      # the planner's defaults (the CLI's), as the shipped plans were made
     if a.plain:
-        cfg = dataclasses.replace(cfg, trials=1, min_successes=1, edge_speed=0.0, contact_cost=0.0)
+        cfg = RECIPES["paper"].apply(cfg)
     out = {"planner": "plain" if a.plain else "default"}
     for name in a.layouts:
         dists = {}
@@ -81,7 +82,8 @@ def main() -> None:
             runner = dp.ProbeRunner.from_args(agent, layout, cfg)
             res, wall, ceil = between_ceilings(layout, a.seconds, lambda: dp.plan(
                 layout, runner, sims.get_state()[0], mode=mode, band=a.band, margin=cfg.margin,
-                edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt, progress=False))
+                costs=EdgeCosts(layout, edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt),
+                progress=False))
             runner.close()
             rate = runner.env_steps / wall
             dists[mode] = dp.archive_view(res, layout)[0]

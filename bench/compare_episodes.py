@@ -22,7 +22,8 @@ import tyro
 
 from envs import Layout, UserError, load_layout, run_cli
 from envs.validation import check_args
-from eval_corrected import arrived_units, descriptor_errors, load_plan, route_legs, routes_from_plan
+from eval_corrected import arrived_units, descriptor_errors, load_plan
+from route_following import route_legs, routes_from_plan
 from policy import atomic_write
 
 KEYS = ("cells", "objective", "final_xy", "fell", "flipped", "arrival")
@@ -161,7 +162,7 @@ def draw(layout: Layout, only: dict[str, list], names: tuple[str, str], path: Pa
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dijkstra_planner import draw_layout
+    from plotting import draw_layout
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     for (name, cells), colour, label in zip(only.items(), ("tab:blue", "tab:red"), names):
         if cells:

@@ -10,7 +10,7 @@ and the cells one plan reaches in more of its N episodes than the other are coun
 side of the layout's start they lie on (y below or above it: on AntTrap the two ways out of the U).
 `--radii` counts the cells within L m of the start on the ground-truth graph (`envs.ground_truth.cell_graph`:
 cell centres and straight edges keeping the ant's radius from every wall) when each cell is joined
-to its 8 neighbours (0) or to the cells `dijkstra_planner.neighbour_offsets` adds within R m.
+to its 8 neighbours (0) or to the cells `neighbour_offsets` adds within R m.
 """
 from __future__ import annotations
 
@@ -21,11 +21,12 @@ import numpy as np
 import torch
 import tyro
 
-from dijkstra_planner import neighbour_offsets
 from envs import Layout, run_cli
 from envs.ground_truth import cell_graph
 from envs.validation import check_args
-from eval_corrected import evaluate_routes, open_plan, route_legs, routes_from_plan
+from eval_corrected import open_plan
+from planner.probes import NEIGHBOURS
+from route_following import evaluate_routes, route_legs, routes_from_plan
 
 
 @dataclass
@@ -38,6 +39,21 @@ class Args:
     radii: tuple[float, ...] = ()
     """neighbour radii (m) of the ground-truth counts (0: the 8 neighbours)"""
     ckpt: str | None = None
+
+
+def neighbour_offsets(cell_size, radius: float = 0.0) -> list[tuple[int, int]]:
+    """Grid offsets (di, dj) a cell is joined to: its 8 neighbours and, with `radius` > 0 (m), every
+    cell whose centre lies within `radius` of its own with no other cell's centre between (di, dj
+    coprime), cells of `cell_size` (2,) m."""
+    out = list(NEIGHBOURS)
+    sx, sy = (float(c) for c in cell_size)
+    ki, kj = int(radius // sx), int(radius // sy)
+    for di in range(-ki, ki + 1):
+        for dj in range(-kj, kj + 1):
+            if (max(abs(di), abs(dj)) > 1 and np.gcd(di, dj) == 1
+                    and np.hypot(di * sx, dj * sy) <= radius + 1e-9):
+                out.append((di, dj))
+    return out
 
 
 def ground_truth_lengths(layout: Layout, radius: float, margin: int = 2) -> np.ndarray:

@@ -28,7 +28,8 @@ from envs import run_cli
 from envs.ground_truth import reachable_cells
 from envs.layout import layout_from_dict
 from envs.validation import check_args
-from eval_corrected import LOOKAHEAD, corrected_metrics, evaluate_routes, filled_cells, open_plan, routes_from_plan
+from eval_corrected import corrected_metrics, filled_cells, open_plan
+from route_following import LOOKAHEAD, evaluate_routes, routes_from_plan
 from policy import atomic_write
 
 

@@ -31,8 +31,8 @@ import tyro
 from bench.compare_episodes import plan_episodes
 from envs import UserError, run_cli
 from envs.validation import check_args
-from eval_corrected import (METHOD, PAPER_TABLE, corrected_metrics, evaluate_routes, open_plan,
-                            routes_from_plan, subset_metrics, walked_routes)
+from eval_corrected import METHOD, PAPER_TABLE, corrected_metrics, open_plan, subset_metrics, walked_routes
+from route_following import evaluate_routes, routes_from_plan
 from policy import atomic_write
 
 

@@ -23,6 +23,7 @@ import torch
 
 import dijkstra_planner as dp
 from envs import AntGoalSims, load_layout
+from planner.edge_costs import EdgeCosts
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -63,8 +64,9 @@ def main() -> None:
         for mode in a.modes:
             runner = dp.ProbeRunner.from_args(agent, layout, cfg)
             journal = Path(tmp) / f"{mode}.jsonl"
-            res = dp.plan(layout, runner, start, mode=mode, band=cfg.band, margin=cfg.margin, edge_speed=cfg.edge_speed,
-                          contact_cost=cfg.contact_cost, step_dt=runner.sims.dt, journal_path=journal, label=f" {mode}")
+            costs = EdgeCosts(layout, edge_speed=cfg.edge_speed, contact_cost=cfg.contact_cost, step_dt=runner.sims.dt)
+            res = dp.plan(layout, runner, start, costs=costs, mode=mode, band=cfg.band, margin=cfg.margin,
+                          journal_path=journal, label=f" {mode}")
             runner.close()
             dist[mode] = dp.archive_view(res, layout)[0]
             tried[mode], passed[mode] = incoming_probes(journal, layout)

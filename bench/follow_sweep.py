@@ -27,8 +27,8 @@ import tyro
 
 from envs import run_cli
 from envs.validation import check_args
-from eval_corrected import (LOOKAHEAD, PASS_RADIUS, RouteController, corrected_metrics, evaluate_units, open_plan,
-                            routes_from_plan)
+from eval_corrected import corrected_metrics, open_plan
+from route_following import LOOKAHEAD, PASS_RADIUS, RouteController, evaluate_units, routes_from_plan
 from policy import atomic_write
 
 KEYS = ("coverage", "dem", "arrival_rate", "fall_rate", "flip_rate")

@@ -29,7 +29,7 @@ from envs import load_layout, run_cli
 from bench.upset_places import print_turn_table, turn_table
 from envs.symmetry import IDENTITY
 from envs.validation import check_args
-from eval_corrected import Route, evaluate_routes
+from route_following import Route, evaluate_routes
 from policy import atomic_write, load_policy
 
 ROOT = Path(__file__).resolve().parents[1]

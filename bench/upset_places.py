@@ -34,7 +34,8 @@ from envs.ground_truth import wall_clearance
 from envs.layout import layout_from_dict
 from envs.turns import HEADINGS, SIDES, TURN_DEGREES, route_turns
 from envs.validation import check_args
-from eval_corrected import load_plan, route_legs, routes_from_plan
+from eval_corrected import load_plan
+from route_following import route_legs, routes_from_plan
 from policy import atomic_write
 
 STEP = 0.05  # m of route each sampled point stands for
@@ -263,7 +264,7 @@ def plot_upsets(layout: Layout, res: dict, path: Path, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from dijkstra_planner import draw_layout
+    from plotting import draw_layout
     fig, ax = plt.subplots(figsize=(7, 7))
     draw_layout(ax, layout)
     t = res["turn_points"]

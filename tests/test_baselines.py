@@ -104,11 +104,10 @@ def test_training_rollout_and_corrected_eval_agree(tiny_layout):
     pol = MLPPolicies()
     params = pol.init(3, np.random.default_rng(1))
     sims = AntGoalSims(layout, 3)
-    res = evaluate_policies(sims, pol, params, seeds=[0, 0, 0], transitions=True)
+    # the search runs elite u from the reset noise of the evaluator's episode 0 of unit u
+    res = evaluate_policies(sims, pol, params, seeds=[ec.episode_seed(0, u, 0) for u in range(3)], transitions=True)
     targets = np.array([layout.cell_center(layout.cell_of(xy)) for xy in res["descriptor"]])
-    # shared noise: unit u's episode 0 has the search's seed 0
-    again = ec.evaluate_units(EliteController(pol, params), layout, targets, 1, success_radius=0.5,
-                              shared_noise=True, progress=False)
+    again = ec.evaluate_units(EliteController(pol, params), layout, targets, 1, success_radius=0.5, progress=False)
     np.testing.assert_allclose(again["objective"][:, 0], res["fitness"])
     np.testing.assert_allclose(again["final_xy"][:, 0], res["descriptor"])
     # the transitions are the steps taken: rewards sum to the fitness

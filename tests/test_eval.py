@@ -174,30 +174,6 @@ def test_a_stalled_ant_acts_with_samples_until_it_moves_but_not_while_holding_it
         ec.RouteController(agent, routes, 0.5, 2.0, "mean", stall_steps=-1)
 
 
-def test_the_direction_to_the_goal_turns_at_most_the_turn_rate_but_not_while_holding():
-    class Floor:                 # two ants at the origin, 0.05 s per step
-        dt = 0.05
-
-        def xy(self, idx):
-            return np.zeros((len(idx), 2))
-
-    routes = [ec.Route((0, 0), np.array([[3.0, 0.0], [3.0, 3.0], [6.0, 3.0]])), ec.Route((1, 0), np.array([[1.0, 0.0]]))]
-    ctl = ec.RouteController(Agent(), routes, ec.PASS_RADIUS, 2.0, turn_rate=90.0)
-    a, xy = np.arange(2), np.zeros((2, 2))
-    ctl.begin(Floor(), a)
-    on_way, holding = np.array([0, 0]), np.array([2, 0])     # waypoint indices: route 1's only one is its last
-    first = ctl.turned_goals(a, xy, np.array([[2.0, 0.0], [1.0, 0.0]]), on_way)
-    np.testing.assert_allclose(first, [[2.0, 0.0], [1.0, 0.0]])          # nothing handed before: as it is
-    turned = ctl.turned_goals(a, xy, np.array([[0.0, 2.0], [0.0, 1.0]]), on_way)
-    step = np.radians(90.0 * 0.05)
-    np.testing.assert_allclose(turned[0], 2.0 * np.array([np.cos(step), np.sin(step)]))   # 4.5 degrees, 2 m away
-    np.testing.assert_allclose(turned[1], [0.0, 1.0], atol=1e-12)      # the final cell within the hold radius
-    back = ctl.turned_goals(a, xy, np.array([[1.5, -0.1], [0.0, 1.0]]), holding)
-    np.testing.assert_allclose(back[0], [1.5, -0.1])                   # route 0 now holds its cell: as it is
-    with pytest.raises(UserError, match="--turn-rate is in degrees per second"):
-        ec.RouteController(Agent(), routes, 0.5, 2.0, turn_rate=0.0)
-
-
 def test_a_cell_beside_a_wall_is_held_at_its_nearest_point_clear_of_the_wall():
     from envs.ground_truth import hold_point, wall_clearance
     layout = load_layout("ant_maze")          # 1.125 m cells; the wall x = 20 (radius 0.5) from y = -4 to 19
@@ -223,13 +199,12 @@ def test_table_lists_ours_beside_paper(tmp_path):
            "evaluated_cells": 10, "episode_length": 250, "plan": "p.json", "ckpt": "c", "wall_time_s": 1.0}
     baseline = {**row, "coverage": 0.25, "archive": "a.safetensors", "train_env_steps": 10_000_000,
                 "train_wall_time_s": 600.0}
-    row.update(arrived_cells=7, dem_arrived_cells=0.125, stall_steps=40, turn_rate=180.0, hold_clearance=0.75,
+    row.update(arrived_cells=7, dem_arrived_cells=0.125, stall_steps=40, hold_clearance=0.75,
                held_off_walls=3)
     ec.write_table({"ant_trap": {"MAP-Elites": baseline, ec.METHOD: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
     assert "Reached in at least half of their episodes: 7 cells, DEM over them 0.12." in text
     assert "standing still on its way for 40 steps" in text
-    assert "turned at most 180 degrees per second" in text
     assert "3 cells within 0.75 m of a wall were held at their point that far from it" in text
     assert text.count("Reached in at least half") == 1 and text.count("standing still") == 1   # not the baseline's
     ours = "| GCRL + Dijkstra (ours, MuJoCo) | 4.00 | 50.00% | 1000 | 0.30 | - | - | - | - |"
@@ -388,8 +363,6 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
      "--hazard-walks must be at least 1"),
     (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--turn-cost", "-1"],
      "--turn-cost must be 0 or more"),
-    (lambda d: ["dijkstra_planner.py", "--ckpt", str(d / "p.safetensors"), "--frame-risk", str(d / "none.json")],
-     "turn table"),
     (lambda d: ["bench/upset_places.py", "--plan", str(d / "plan.json"), "--episodes", str(d / "missing.npz")],
      "is not an eval_corrected.py --episodes-out file"),
 ])
@@ -461,8 +434,8 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
         def begin(self, sims, units):
             for i in range(len(units)):
                 if units[i] == 1:                                   # unit 1 starts on its back
-                    sims.datas[i].qpos[2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]
-                    mujoco.mj_forward(sims.model, sims.datas[i])
+                    sims.bind("qpos")[i, 2:7] = [0.4, 0.0, 1.0, 0.0, 0.0]
+                    sims.forward([i])
 
     layout = load_layout("ant_trap")
     assert torso_up(np.array([1.0, 0, 0, 0])) == pytest.approx(1.0)
@@ -472,13 +445,12 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
     assert not res["fell"].any()
 
 
-@pytest.mark.parametrize("shared_noise", [True, False])
-def test_shared_noise_starts_every_unit_alike_and_independent_noise_does_not(shared_noise):
+def test_every_unit_and_evaluation_starts_from_its_own_reset_noise():
     res = ec.evaluate_units(StillController(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
-                            shared_noise=shared_noise, progress=False)
+                            progress=False)
     xy = res["final_xy"]                                           # (unit, eval, 2); only the noise moves it
-    assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ either way
-    assert np.allclose(xy[0], xy[1]) == np.allclose(xy[0], xy[2]) == shared_noise
+    assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ
+    assert not np.allclose(xy[0], xy[1]) and not np.allclose(xy[0], xy[2])     # and so do units
 
 
 def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_path):

@@ -8,7 +8,12 @@ import numpy as np
 import pytest
 
 import dijkstra_planner as dp
+import planner.route_choice as rc
+from envs import UserError
 from envs.layout import layout_from_dict
+from planner.edge_costs import EdgeCosts, hazard_penalty, tally_upsets
+from planner.probes import NEIGHBOURS, ProbeRunner
+from plotting import plot_plan
 
 BODY = 0.3   # clearance (m) the stand-in keeps from a wall's surface
 
@@ -40,7 +45,7 @@ def free_edge(layout, u, v):
     return all(seg_dist(p, q, np.array(w.start), np.array(w.end)) > w.radius + BODY for w in layout.walls)
 
 
-class StraightLineRunner(dp.ProbeRunner):
+class StraightLineRunner(ProbeRunner):
     """Stand-in physics for ProbeRunner's slots: the torso moves straight to the goal unless a wall is
     in the way; a trial takes `steps(probe)` env steps (10 unless told). On a `fragile` edge only the
     first trial (the unjittered saved state) succeeds."""
@@ -68,7 +73,7 @@ def uneven(p):
     return 3 + (7 * p.src[0] + 5 * p.src[1] + 3 * p.dst[0] + p.dst[1]) % 15
 
 
-def truth_graph(layout, neighbours=dp.NEIGHBOURS):
+def truth_graph(layout, neighbours=NEIGHBOURS):
     g = nx.Graph()
     nxc, nyc = layout.resolution
     for i in range(nxc):
@@ -102,33 +107,6 @@ def test_distances_equal_networkx(mode, band):
                 assert free_edge(layout, tuple(par), (i, j))
     # cells on the far side of the wall are reached around its end, so further than straight line
     assert res["dist"][4, 0] > np.linalg.norm(layout.cell_center((4, 0)) - layout.cell_center((0, 0))) + 0.5
-
-
-def test_neighbour_offsets_add_the_cells_within_the_radius_no_centre_lies_between():
-    assert dp.neighbour_offsets((0.9375, 0.5), 0.0) == dp.NEIGHBOURS
-    offs = dp.neighbour_offsets((0.9375, 0.5), 2.2)
-    assert set(dp.NEIGHBOURS) <= set(offs) and len(offs) == len(set(offs)) == 20
-    assert (2, 1) in offs and (1, 3) in offs          # 2.02 m and 1.77 m away
-    assert (0, 2) not in offs and (2, 2) not in offs  # through the centre of (0, 1) / (1, 1)
-    assert (3, 1) not in offs and (1, 5) not in offs  # 2.86 m, 2.69 m: beyond the radius
-    assert all(np.hypot(0.9375 * di, 0.5 * dj) <= 2.2 for di, dj in offs if max(abs(di), abs(dj)) > 1)
-
-
-def test_a_wider_neighbourhood_gives_networkx_distances_on_its_graph_and_straighter_paths():
-    layout = small_layout()
-    offs = dp.neighbour_offsets(layout.cell_size, 2.3)
-    res = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2), mode="async", band=0.0,
-                  neighbours=offs, progress=False)
-    truth = nx.single_source_dijkstra_path_length(truth_graph(layout, offs), (0, 0))
-    for c, d in truth.items():
-        assert res["dist"][c] == pytest.approx(d, abs=1e-9), c
-    for i, j in zip(*np.nonzero(res["parent"][..., 0] >= 0)):
-        assert free_edge(layout, tuple(res["parent"][i, j]), (i, j))
-    eight = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
-    assert res["dist"][1, 2] == pytest.approx(np.hypot(1, 2))     # one straight edge, not a zigzag
-    assert eight["dist"][1, 2] == pytest.approx(1 + np.sqrt(2))
-    both = np.isfinite(eight["dist"])
-    assert (res["dist"][both] <= eight["dist"][both] + 1e-9).all()
 
 
 def test_edges_out_of_the_start_cell_are_measured_from_the_start():
@@ -188,7 +166,7 @@ def test_edge_speed_costs_slow_edges_by_their_time():
     def steps(p):       # edges into the column x in [2, 3) are walked at a crawl
         return 80 if p.dst[0] == 2 else 10
     res = dp.plan(layout, StraightLineRunner(layout, steps=steps), np.zeros(2), mode="async", band=0.0,
-                  edge_speed=0.5, step_dt=0.05, progress=False)
+                  costs=EdgeCosts(layout, edge_speed=0.5, step_dt=0.05), progress=False)
     dg = nx.DiGraph()         # directed: an edge's cost depends on its destination
     for u, v in truth_graph(layout).edges():
         for a, b in ((u, v), (v, u)):
@@ -216,7 +194,7 @@ def test_contact_cost_charges_edges_whose_trials_touch_a_wall(tmp_path):
     Dijkstra's distances equal networkx's with those costs, and the journal records the contacts."""
     layout, c, journal = small_layout(), 2.0, tmp_path / "j.jsonl"
     res = dp.plan(layout, TouchingRunner(layout, trials=3, min_successes=2), np.zeros(2), mode="async", band=0.0,
-                  contact_cost=c, journal_path=journal, progress=False)
+                  costs=EdgeCosts(layout, contact_cost=c), journal_path=journal, progress=False)
     for line in journal.read_text().splitlines():
         j = json.loads(line)
         assert j["trial_contact"] == [j["dst"][0] == 2] * 3
@@ -243,48 +221,25 @@ def test_upsets_count_against_the_edge_nearest_to_where_the_walk_went_down():
            "fell": np.array([[False, True, False], [True, False, False]]),
            "flipped": np.array([[False, False, True], [False] * 3])}
     tally = {}
-    dp.tally_upsets(layout, cells, res, tally)
+    tally_upsets(layout, cells, res, tally)
     # upright to the end; fell beside the second edge; turned over on the first. The start cell's
     # route has no edge to blame
     assert tally == {((0, 0), (1, 0)): [1, 3], ((1, 0), (2, 0)): [1, 2], ((2, 0), (3, 0)): [0, 1]}
-    penalty = dp.hazard_penalty(tally, 10.0)
+    penalty = hazard_penalty(tally, 10.0)
     assert set(penalty) == {((0, 0), (1, 0)), ((1, 0), (2, 0))}
     assert penalty[(0, 0), (1, 0)] == pytest.approx(-10 * np.log(1 - 1 / 4))
     assert penalty[(1, 0), (2, 0)] == pytest.approx(-10 * np.log(1 - 1 / 3))
     assert tuple(layout.cell_of([-0.5, 5.5], clip=False)) == (-1, 5)     # a margin cell, not clipped into the grid
-    dp.tally_upsets(layout, cells[:1], {k: v[:1] for k, v in res.items()}, tally)    # rounds pool
+    tally_upsets(layout, cells[:1], {k: v[:1] for k, v in res.items()}, tally)    # rounds pool
     assert tally[(0, 0), (1, 0)] == [2, 6]
-
-
-def test_source_blame_charges_every_edge_out_of_the_cell_its_walks_left():
-    """With blame "source" a cell's upsets are pooled over the edges out of it and charged to all its
-    edges, the unwalked ones too; cells with no upsets cost nothing."""
-    tally = {((0, 0), (1, 0)): [1, 3], ((0, 0), (1, 1)): [2, 5], ((1, 0), (2, 0)): [0, 2]}
-    penalty = dp.hazard_penalty(tally, 10.0, "source", neighbours=[(1, 0), (1, 1), (0, 1)])
-    assert set(penalty) == {((0, 0), (1, 0)), ((0, 0), (1, 1)), ((0, 0), (0, 1))}
-    for m in penalty.values():
-        assert m == pytest.approx(-10 * np.log(1 - 3 / 9))
-    assert dp.hazard_penalty(tally, 10.0, "edge")[(0, 0), (1, 1)] == pytest.approx(-10 * np.log(1 - 2 / 6))
-
-
-def test_a_prior_shrinks_each_rate_toward_the_mean_and_charges_only_what_is_above_it():
-    """prior A: h = (u + A h0) / (n + A), h0 the pooled rate, charged -cost ln((1 - h) / (1 - h0)) where positive."""
-    tally = {((0, 0), (1, 0)): [1, 3], ((0, 0), (1, 1)): [2, 5], ((1, 0), (2, 0)): [0, 2], ((2, 0), (3, 0)): [1, 30]}
-    h0 = 4 / 40
-    penalty = dp.hazard_penalty(tally, 10.0, "edge", prior=4.0)
-    assert set(penalty) == {((0, 0), (1, 0)), ((0, 0), (1, 1))}      # the 1-in-30 edge is safer than the mean
-    assert penalty[(0, 0), (1, 0)] == pytest.approx(-10 * np.log((1 - (1 + 0.4) / 7) / (1 - h0)))
-    assert penalty[(0, 0), (1, 1)] == pytest.approx(-10 * np.log((1 - (2 + 0.4) / 9) / (1 - h0)))
-    by_cell = dp.hazard_penalty(tally, 10.0, "source", neighbours=[(1, 0), (0, 1)], prior=4.0)
-    assert set(by_cell) == {((0, 0), (1, 0)), ((0, 0), (0, 1))}        # cell (0, 0): 3 in 8; (2, 0): 1 in 30
-    assert by_cell[(0, 0), (0, 1)] == pytest.approx(-10 * np.log((1 - (3 + 0.4) / 12) / (1 - h0)))
 
 
 def test_edge_penalties_add_to_the_edges_cost():
     """Exact Dijkstra with `edge_penalty` gives networkx's distances with the penalties added."""
     layout = small_layout()
     penalty = {((1, j - 1), (2, j)): 1.5 for j in range(1, 6)}      # north-east into the column x in [2, 3)
-    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, edge_penalty=penalty, progress=False)
+    res = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), costs=EdgeCosts(layout, penalty=penalty),
+                  progress=False)
     dg = nx.DiGraph()
     for u, v in truth_graph(layout).edges():
         for a, b in ((u, v), (v, u)):
@@ -315,8 +270,8 @@ def test_off_axis_and_turn_costs_make_the_way_to_a_diagonal_cell_an_l():
     plain = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False)
     assert set(steps_taken(plain, (4, 4))) == {(1, 1)}
     assert plain["dist"][4, 4] == pytest.approx(4 * np.sqrt(2))
-    shaped = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), band=0.0, progress=False,
-                     off_axis_cost=1.0, turn_cost=0.5)
+    shaped = dp.plan(layout, StraightLineRunner(layout), np.zeros(2), progress=False,
+                     costs=EdgeCosts(layout, off_axis_cost=1.0, turn_cost=0.5))
     steps = steps_taken(shaped, (4, 4))
     assert sorted(set(steps)) == [(0, 1), (1, 0)] and len(steps) == 8
     assert sum(a != b for a, b in zip(steps, steps[1:])) == 1          # an L, not a staircase
@@ -342,7 +297,7 @@ def test_an_edge_needs_min_successes_of_its_trials():
     assert not np.isfinite(robust["dist"][5]).any()
     np.testing.assert_array_equal(robust["dist"][:5], one["dist"][:5])
     assert robust_runner.calls == 3 * robust["probes"]      # every probe ran all its trials
-    with pytest.raises(dp.UserError, match="min_successes"):
+    with pytest.raises(UserError, match="min_successes"):
         StraightLineRunner(layout, trials=2, min_successes=3)
 
 
@@ -417,15 +372,16 @@ def test_shipped_policy_settles_cells_on_a_reduced_trap(tmp_path):
     sims = AntGoalSims(layout, 1)
     sims.seed([0])
     sims.reset()
-    runner = dp.ProbeRunner(agent, layout, 100, 0.3, 64, 2, trials=3, min_successes=2, trial_shift=0.3)
-    res = dp.plan(layout, runner, sims.get_state()[0], margin=2, edge_speed=0.5, progress=False)
+    runner = ProbeRunner(agent, layout, 100, 0.3, 64, 2, trials=3, min_successes=2, trial_shift=0.3)
+    res = dp.plan(layout, runner, sims.get_state()[0], margin=2, costs=EdgeCosts(layout, edge_speed=0.5),
+                  mode="async", band=1.0, progress=False)
     runner.close()
     dist, _ = dp.archive_view(res, layout)
     assert np.isfinite(dist).sum() >= 30        # out of the U through x < 0 and around it
     assert np.isfinite(dist[7]).all()           # every cell of the column behind the closed end
     assert runner.env_steps > 0 and res["probes"] > 30
     cells = dp.plan_to_json(layout, res)
-    dp.plot_plan(layout, cells, tmp_path / "p.png", "test")
+    plot_plan(layout, cells, tmp_path / "p.png", "test")
     assert (tmp_path / "p.png").stat().st_size > 5000
 
 
@@ -438,33 +394,15 @@ def frame_cells(dists, frame):
 def test_frames_merge_keeps_each_cells_cheapest_route():
     plans = {"r0": frame_cells([0.0, 2.0, 5.0, None, 3.0], "r0"), "r90": frame_cells([0.0, 1.0, 6.0, 4.0, 3.0], "r90"),
              "mr0": frame_cells([0.0, 9.0, 9.0, None, None], "mr0")}
-    merged, summary = dp.merge_frame_plans(plans)
+    merged, summary = rc.merge_frame_plans(plans)
     # r0 costs 2.5 on average, r90 2.8: r0 wins the ties (cells 0 and 4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r0", "r90", "r0"]
     assert [c["dist"] for c in merged] == [0.0, 1.0, 5.0, 4.0, 3.0]
     assert summary["r0"]["chosen_cells"] == 3 and summary["r90"]["chosen_cells"] == 2
     assert summary["mr0"]["chosen_cells"] == 0 and summary["mr0"]["reached_cells"] == 3
     assert list(summary) == ["r0", "r90", "mr0"]      # ordered by mean cost
-    nowhere = dp.merge_frame_plans({"r0": frame_cells([None], "r0"), "r90": frame_cells([None], "r90")})[0]
+    nowhere = rc.merge_frame_plans({"r0": frame_cells([None], "r0"), "r90": frame_cells([None], "r90")})[0]
     assert not nowhere[0]["reached"] and nowhere[0]["frame"] is None
-
-
-def test_frame_risk_walks_each_route_through_the_frame_its_turns_risk_least_in():
-    layout = layout_from_dict({
-        "name": "open", "walls": [], "start": [0.5, 0.5], "bounds": {"low": [0, 0], "high": [6, 6]},
-        "resolution": [6, 6], "episode_length": 100, "task_reward": {"kind": "forward_velocity"}, "reward_offset": 0.0})
-    per_turn = np.ones((4, 2))
-    per_turn[3, 0] = 0.0                           # the policy turns safely only left from heading S
-    table = {"per_turn": per_turn, "per_km": np.zeros(4), "turn_window": 1.0}
-    east_then_north = [[0.5, 0.5], [1.5, 0.5], [2.5, 0.5], [2.5, 1.5], [2.5, 2.5]]   # a left turn from E
-    north_then_east = [[0.5, 0.5], [0.5, 1.5], [0.5, 2.5], [1.5, 2.5], [2.5, 2.5]]   # a right turn from N
-    cells = [{"index": [2, 2], "reached": True, "path": east_then_north, "frame": "r0"},
-             {"index": [2, 2], "reached": True, "path": north_then_east, "frame": "r0"},
-             {"index": [5, 5], "reached": False, "path": [], "frame": "r0"}]
-    out = dp.with_safest_frames(layout, cells, table)
-    # r270 shows E as S and keeps left; the mirror mr0 shows N as S and makes the right turn a left
-    assert [c["frame"] for c in out] == ["r270", "mr0", "r0"]
-    assert out[0]["path"] == east_then_north and cells[0]["frame"] == "r0"      # a copy, the route kept
 
 
 def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
@@ -477,33 +415,13 @@ def test_route_trials_keep_the_frame_whose_walks_end_in_the_cell():
              "r90@seed1": {"in_cell": np.array([1, 2, 2, 2, 0]), "arrival": np.array([50, 90, 100, 100, 250]),
                            "error": np.array([0.1, 0.1, 0.1, 0.2, 1.5]), "upset": np.array([1, 0, 0, 0, 2]),
                            "walks": np.array([2, 2, 2, 2, 2])}}
-    merged, chosen = dp.choose_by_route_trials(plans, walks, dp.merge_frame_plans(plans)[0])
+    merged, chosen = rc.choose_by_route_trials(plans, walks, rc.merge_frame_plans(plans)[0])
     # more walks inside the cell first (cells 0, 1), then the sooner arrival (2), then the smaller
     # final distance (3); a cell only one frame reached keeps that frame's route, however it walked (4)
     assert [c["frame"] for c in merged] == ["r0", "r90", "r90", "r90", "r90"]
     assert chosen == {"r0": 1, "r90@seed1": 4}
     assert merged[0]["dist"] == 1.0 and merged[1]["dist"] == 2.0
     assert merged[2]["route_trials"] == {"in_cell": 2.0, "arrival": 100.0, "error": 0.1, "upset": 0.0, "walks": 2.0}
-
-
-def test_pooled_upsets_rank_routes_by_the_upsets_of_their_whole_plan():
-    # plan a arrives sooner at cell 0 on both its walks, but 4 of its 6 walks turned over elsewhere
-    plans = {"a": frame_cells([1.0, 1.0, 1.0], "r0"), "b": frame_cells([1.0, 1.0, 1.0], "r90")}
-
-    def walks(in_cell, arrival, upset):
-        return {"in_cell": np.array(in_cell, float), "arrival": np.array(arrival, float),
-                "error": np.zeros(3), "upset": np.array(upset, float), "walks": np.full(3, 2.0)}
-    w = {"a": walks([2, 0, 0], [80, 250, 250], [0, 2, 2]), "b": walks([2, 1, 1], [120, 100, 100], [0, 0, 1])}
-    assert dp.plan_upset_rates(w) == {"a": 4 / 6, "b": 1 / 6}
-    scores = dp.route_scores(w, "pooled-upsets")
-    # b's cell 2: its one upright walk ended inside, times the 5/6 of b's walks that stayed upright
-    assert np.allclose(scores["a"], [1 / 3, 0, 0]) and np.allclose(scores["b"], [5 / 6, 5 / 12, 5 / 6])
-    assert np.allclose(dp.route_scores(w)["b"], [1, 0.5, 0.5])
-    merged = {s: dp.choose_by_route_trials(plans, w, dp.merge_frame_plans(plans)[0], s)[0] for s in ("walks", "pooled-upsets")}
-    assert [c["frame"] for c in merged["walks"]] == ["r0", "r90", "r90"]
-    assert [c["frame"] for c in merged["pooled-upsets"]] == ["r90", "r90", "r90"]
-    assert dp.runoff_routes(plans, w, 1, "pooled-upsets") == {"a": [], "b": [0]}
-    assert dp.runoff_routes(plans, w, 1) == {"a": [0], "b": []}
 
 
 def test_runoff_walks_the_best_routes_again_and_chooses_by_all_walks():
@@ -518,15 +436,15 @@ def test_runoff_walks_the_best_routes_again_and_chooses_by_all_walks():
              "c": walks([1, 0, 2, 0], [70, 250, 110, 250], [2] * 4)}
     # cells 0-2: the best 2 routes that ended inside at least once; cell 2 has two (b did not reach
     # it); cell 3: none ended inside, so none is walked again
-    assert dp.runoff_routes(plans, first, 2) == {"a": [0, 1, 2], "b": [0, 1], "c": [2]}
+    assert rc.runoff_routes(plans, first, 2) == {"a": [0, 1, 2], "b": [0, 1], "c": [2]}
     second = {"a": walks([1, 5, 6, nan], [200, 80, 90, nan], [6, 6, 6, nan]),
               "b": walks([6, 1, nan, nan], [100, 80, nan, nan], [6, 6, nan, nan]),
               "c": walks([nan, nan, 2, nan], [nan, nan, 200, nan], [nan, nan, 6, nan])}
-    pooled = dp.pool_walks(first, second)
+    pooled = rc.pool_walks(first, second)
     assert pooled["a"]["walks"].tolist() == [8, 8, 8, 2] and pooled["a"]["in_cell"].tolist() == [3, 6, 8, 0]
     assert pooled["a"]["arrival"][0] == (2 * 80 + 6 * 200) / 8 and pooled["c"]["arrival"][1] == 250
     assert np.isnan(pooled["b"]["walks"][2])
-    merged, _ = dp.choose_by_route_trials(plans, pooled, dp.merge_frame_plans(plans)[0])
+    merged, _ = rc.choose_by_route_trials(plans, pooled, rc.merge_frame_plans(plans)[0])
     # among the runoff's finalists by all 8 walks (c, 7/8 of cell 0 on two walks, is not one of them);
     # cell 3, walked twice each, by round 1 alone
     assert [c["frame"] for c in merged] == ["r90", "r0", "r0", "r0"]
