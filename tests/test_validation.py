@@ -164,7 +164,7 @@ def test_any_file_given_as_a_layout_loads_or_raises_user_error(tmp_path_factory,
     try:
         assert_valid_layout(load_layout(path))
     except UserError as e:
-        assert path.name in str(e)
+        assert path.name in str(e) and "\n" not in str(e)
 
 
 # --- ASCII maps ----------------------------------------------------------------------------------
