@@ -152,7 +152,8 @@ OPTION_RANGES: dict[str, Range] = {
     "policy_noise": Range(0, 100), "noise_clip": Range(0, 100), "policy_delay": COUNT, "td3_batch": SIMS,
     "replay_size": Range(1, 10**9, integer=True), "critic_steps": COUNT, "pg_steps": COUNT, "pg_batch": SIMS,
     # other tools
-    "weights": Range(0, 1e6), "cell": Range(0, 10_000),     # a block's side (m) or a cell's index i j "seconds": Range(0, 1e5, low_open=True), "width": PIXELS,
+    "weights": Range(0, 1e6), "seconds": Range(0, 1e5, low_open=True), "width": PIXELS,
+    "cell": Range(0, 10_000),     # a block's side (m), or a cell's index i j (render.py)
     "height": PIXELS, "fps": Range(1, 1000, integer=True), "arrival_steps": STEPS, "bins": Range(0, 1e6),
     "goal_bins": Range(0, 1e6), "inside_shares": FRACTION, "lengths": DISTANCE, "radii": DISTANCE,
     "offsets": DISTANCE0, "leg": DISTANCE, "legs": COUNT, "spacing": DISTANCE, "straight": DISTANCE0,
