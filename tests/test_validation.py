@@ -322,7 +322,7 @@ def test_an_archive_whose_elites_do_not_fit_its_metadata_is_refused(tmp_path):
 def cli_modules() -> list[str]:
     """Every module with a tyro command line (an `Args` dataclass or the baselines' QDArgs)."""
     files = [*ROOT.glob("*.py"), *(ROOT / "baselines").glob("*.py"), *(ROOT / "bench").glob("*.py"),
-             *(ROOT / "envs").glob("*.py")]
+             *(ROOT / "envs").glob("*.py"), *(ROOT / "planner").glob("*.py")]
     return sorted(".".join(f.relative_to(ROOT).with_suffix("").parts) for f in files
                   if "tyro.cli(" in f.read_text() and "@dataclass\nclass " in f.read_text())
 
