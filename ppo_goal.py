@@ -14,8 +14,9 @@ from __future__ import annotations
 import json
 import math
 import random
+import sys
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,6 @@ from tqdm import tqdm
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.progress import progress_bar
 from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
-from envs.symmetry import IDENTITY, FramedVectorEnv, frame_names
 from envs.validation import check_args, refuse_overwrite
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
@@ -41,99 +41,89 @@ class Args:
     run_name: str | None = None
     """folder under runs_dir; default <env>__<seed>__<time>"""
     runs_dir: str = "runs"
+    """folder of the runs"""
     seed: int = 1
+    """seed of python, numpy, torch and the envs"""
     torch_deterministic: bool = True
+    """torch.backends.cudnn.deterministic"""
     resume: bool = False
     """continue runs/<run-name> from its last checkpoint (step count, optimiser, RNG)"""
     init_from: str | None = None
-    """start a new run from this policy's weights and normaliser (a fine-tune: fresh optimiser,
-    step count and learning-rate schedule)"""
+    """start a new run from this policy's weights and normaliser (fresh optimiser, steps and schedule)"""
     init_action_std: float | None = None
-    """set the policy's action std (all 8 joints) to this at the start of a new run; without it a
-    fresh run starts at 1.0 (CleanRL) and a fine-tune at its source's std (ft_progress5's had
-    shrunk to about 0.1, too small to explore other gaits; 0.4 made the shipped policy faster)"""
+    """the policy's action std (all 8 joints) at the start of a new run; default 1.0, or the source's"""
 
     # Algorithm (CleanRL's names and defaults, except where a comment says why)
     total_timesteps: int = 30_000_000
-    """the shipped policy's budget: 30M steps, 40 min on 2 cores"""
+    """total env steps of the run"""
     learning_rate: float = 3e-4
+    """Adam's learning rate"""
     anneal_lr: bool = True
+    """anneal the learning rate linearly to 0"""
     num_envs: int = 128
-    """parallel sims; 128 keeps both cores busy in C while the policy runs between steps"""
+    """parallel sims"""
     num_steps: int = 64
-    """rollout length per env: batch 8192 per update"""
+    """rollout length per env (batch = num_envs x num_steps)"""
     gamma: float = 0.99
+    """discount factor"""
     gae_lambda: float = 0.95
+    """lambda of the generalised advantage estimate"""
     num_minibatches: int = 8
-    """8 minibatches of 1024: large batches use the 2 cores' BLAS better than CleanRL's 32 x 64"""
+    """minibatches per epoch (CleanRL: 32)"""
     update_epochs: int = 4
-    """4 epochs (CleanRL: 10): update time stays below collection time on 2 cores"""
+    """epochs per update (CleanRL: 10)"""
     norm_adv: bool = True
+    """normalise advantages per minibatch"""
     clip_coef: float = 0.2
+    """PPO's surrogate clipping coefficient"""
     clip_vloss: bool = True
+    """clip the value loss as PPO's paper does"""
     ent_coef: float = 0.0
+    """entropy coefficient"""
     vf_coef: float = 0.5
+    """value-loss coefficient"""
     max_grad_norm: float = 0.5
+    """gradient clipping norm"""
     target_kl: float | None = None
+    """stop an update's epochs early beyond this approximate KL; default: never"""
     hidden: tuple[int, ...] = (64, 64)
-    """hidden layer sizes of both MLPs; with --init-from, sizes wider than the source's widen it
-    (policy.widen: the same function, room for more)"""
+    """hidden layer sizes of both MLPs; with --init-from, wider sizes widen the source (policy.widen)"""
 
     # Task
     goal_radius: float = 3.0
-    """training goals uniform in a disc of this radius (m) around the ant"""
+    """m: training goals uniform in a disc of this radius around the ant"""
     success_radius: float = 0.5
-    """a goal is reached within this distance (m)"""
+    """m: a goal is reached within this distance"""
     episode_length: int = 1000
     """training episode length (steps of 0.05 s); goals are chained within an episode"""
     resample_goal_on_success: bool = True
-    goal_hold_steps: int = 0
-    """with resampling, keep a reached goal this many more steps before drawing the next, so the
-    policy learns to stop on a goal and stay there (as the evaluation's final cell needs); 0 draws
-    the next goal at once"""
+    """draw a new goal as soon as one is reached"""
     terminate_on_flip: bool = False
-    """end an episode when the ant turns onto its back (its torso height stays in the healthy range,
-    so otherwise it lies there, alive bonus and all, to the end of the episode)"""
+    """end an episode when the ant turns onto its back"""
     random_starts: bool = False
-    """start each episode at a random wall-free point of the layout's bounds (for a layout with
-    walls: the ant then meets them everywhere, not only near the start)"""
+    """start each episode at a random wall-free point of the layout's bounds"""
     goals_in_sight: bool = False
-    """draw only goals clear of walls with a straight, clear path from the ant, as a planned
-    route's next waypoint is (no effect without walls)"""
+    """draw only goals with a straight path clear of walls from the ant"""
     route_goals: bool = False
-    """train on routes (envs/routes.py): each goal is handed on along a shortest path of the layout's
-    cell graph, with the evaluator's look-ahead, to a random cell up to --route-cells steps away, and
-    a new route starts when one ends; replaces goal resampling. Needs a layout with walls to mean
-    anything (e.g. ant_walls with --random-starts)"""
+    """train on routes (envs/routes.py): goals handed on along shortest paths of the layout's cell graph"""
     route_cells: int = 12
+    """with --route-goals: a route leads to a random cell up to this many steps away"""
     route_hold_steps: int = 0
-    """with --route-goals, hold a route's final cell this many steps before the next route starts
-    (the evaluation holds it to the end of the episode)"""
-    route_preview: bool = False
-    """with --route-goals, the policy also sees the route's point after its goal (envs/routes.py,
-    `preview_points`), so it can tell a corner from the route's end; --init-from a policy without
-    it adds the inputs with zero weights (policy.widen)"""
+    """with --route-goals: steps a route's final cell is held before the next route starts"""
     route_corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
-    """with --route-goals, m: how far off its line the look-ahead may skip a waypoint
-    (`envs.routes.follow_route`); with several, each route draws one, as the planner's walks give each
-    evaluated cell its own (`dijkstra_planner.py --corner-tolerances`)"""
+    """with --route-goals, m: the look-ahead's corner tolerances; each route draws one"""
     route_off_axis_cost: float = 0.0
-    """with --route-goals: route along the cheapest paths under the planner's charge on an edge's
-    heading (`dijkstra_planner.py --off-axis-cost`), not the shortest; 0: the shortest paths"""
+    """with --route-goals: the planner's --off-axis-cost on the routes' paths; 0: the shortest paths"""
     route_turn_cost: float = 0.0
-    """with --route-goals, m per 90 degrees turned: the planner's `--turn-cost` on those paths"""
+    """with --route-goals, m per 90 degrees: the planner's --turn-cost on the routes' paths"""
     route_charged_fraction: float = 1.0
-    """with a route charge above 0, the share of the routes that are charged; the rest are shortest
-    paths (which run mostly diagonally, as the trap's plans do)"""
-    frames: tuple[str, ...] = ("r0",)
-    """the ant's symmetries to train in (envs/symmetry.py; "all" for the 8): env i runs through
-    frame i mod their number, as the planner and evaluator run the policy through them"""
+    """with a route charge above 0: the share of routes that are charged, the rest shortest paths"""
     reward: RewardConfig = field(default_factory=RewardConfig)
+    """the training reward's coefficients (envs/reward.py)"""
     nthread: int = 2
-    """threads stepping the sims (GIL released in mj_step)"""
+    """threads stepping the sims"""
     torch_threads: int = 1
-    """torch intra-op threads; 1 because the sims' threads already fill both cores and OpenMP
-    spin-waiting on a busy core slows every small matmul"""
+    """torch intra-op threads (the sims' threads already fill the cores)"""
 
     # Bookkeeping
     checkpoint_every: int = 10
@@ -193,11 +183,24 @@ def parse_args() -> Args:
     if not (args.resume and args.run_name and policy_path.exists()):
         return args
     defaults = Args()
+    stored = known_options(Args, read_policy_meta(policy_path).get("args", {}), str(policy_path))
     stored = {k: tuple(v) if isinstance(getattr(defaults, k), tuple) else v    # JSON stored the tuples as lists
-              for k, v in read_policy_meta(policy_path).get("args", {}).items() if k in Args.__dataclass_fields__}
+              for k, v in stored.items()}
     stored.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir,
-                  reward=RewardConfig(**stored.get("reward", {})))
+                  reward=RewardConfig(**known_options(RewardConfig, stored.get("reward", {}), str(policy_path),
+                                                      "--reward.")))
     return tyro.cli(Args, default=replace(defaults, **stored))
+
+
+def known_options(cls, stored: dict, where: str, prefix: str = "--") -> dict:
+    """The entries of `stored` (options a run was started with) that the dataclass `cls` still has;
+    the rest, options this version no longer has, are left out with a one-line warning."""
+    names = {f.name for f in fields(cls)}
+    gone = sorted(k for k in stored if k not in names)
+    if gone:
+        flags = ", ".join(prefix + k.replace("_", "-") for k in gone)
+        print(f"warning: {where} was made with options that no longer exist, ignored: {flags}", file=sys.stderr)
+    return {k: v for k, v in stored.items() if k in names}
 
 
 def main() -> None:
@@ -207,13 +210,11 @@ def main() -> None:
                  "route_cells", "eval_every", "eval_goals", "episode_length", "nthread"):
         if getattr(args, name) < 1:   # 0 would divide by zero or never step, after minutes of setup
             raise UserError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(args, name)}")
-    for name in ("goal_hold_steps", "route_hold_steps"):
+    for name in ("route_hold_steps",):
         if getattr(args, name) < 0:
             raise UserError(f"--{name.replace('_', '-')} must be 0 or more, got {getattr(args, name)}")
     if args.init_action_std is not None and not args.init_action_std > 0:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
-    if args.reward.route_progress and not args.route_goals:
-        raise UserError("--reward.route-progress needs --route-goals: it pays the speed along a route")
     corner_tolerances(args.route_corner_tolerances, "--route-corner-tolerances")
     if min(args.route_off_axis_cost, args.route_turn_cost) < 0 or not 0 <= args.route_charged_fraction <= 1:
         raise UserError("--route-off-axis-cost and --route-turn-cost must be 0 or more, "
@@ -221,8 +222,6 @@ def main() -> None:
                         f"{args.route_turn_cost}, {args.route_charged_fraction}")
     if (args.route_off_axis_cost or args.route_turn_cost) and not args.route_goals:
         raise UserError("--route-off-axis-cost and --route-turn-cost need --route-goals: they shape the routes")
-    if args.route_preview and not args.route_goals:
-        raise UserError("--route-preview needs --route-goals: only a route has a point after the goal")
     if args.num_envs * args.num_steps < args.num_minibatches:
         raise UserError("--num-envs x --num-steps must be at least --num-minibatches")
     batch_size = args.num_envs * args.num_steps
@@ -253,25 +252,22 @@ def main() -> None:
     envs = AntGoalVectorEnv(args.num_envs, layout, nthread=args.nthread, goal_radius=args.goal_radius,
                             success_radius=args.success_radius,
                             resample_goal_on_success=args.resample_goal_on_success and not args.route_goals,
-                            goal_hold_steps=args.goal_hold_steps, max_episode_steps=args.episode_length,
+                            max_episode_steps=args.episode_length,
                             reward_config=args.reward, flip_terminates=args.terminate_on_flip,
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
-                          preview=args.route_preview, corner_tolerances=args.route_corner_tolerances,
+                          corner_tolerances=args.route_corner_tolerances,
                           off_axis_cost=args.route_off_axis_cost, turn_cost=args.route_turn_cost,
                           charged_fraction=args.route_charged_fraction)
-    frames = tuple(frame_names(args.frames))
-    if frames != (IDENTITY,):
-        envs = FramedVectorEnv(envs, frames)
     agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
     global_step, start_iteration, next_eval = 0, 1, 0
     if args.init_from and not args.resume:
         source, _ = load_policy(args.init_from)
-        if source.preview and not agent.preview:
-            raise UserError(f"--init-from {args.init_from} was trained with --route-preview: pass it (and --route-goals) again")
+        if source.preview:
+            raise UserError(f"--init-from {args.init_from} takes the route preview, which training no longer offers")
         try:    # a wider --hidden than the source's widens it without changing what it computes
             agent.load_state_dict(widen(source, agent.hidden, seed=args.seed, preview=agent.preview).state_dict())
         except UserError as e:

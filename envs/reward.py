@@ -14,9 +14,7 @@ turned over in 22% of the episodes among a maze's walls and in 0.8% with the wal
 (BENCHMARKS.md, "Walls turn the ant over"). A fourth, `fall` (off by default), is a one-off charge on
 the step an episode ends unhealthy (fallen, or turned over with `flip_terminates`): ending early
 already forfeits the rest of the episode's reward, and this makes it cost more than a fast gait gains.
-A fifth, `route_progress` (off by default; `RouteGoals` adds it), pays the speed along a training
-route rather than toward its current goal: at a corner the goal is the corner itself, and progress
-toward it stops paying before the ant is round. A sixth, `height` (off by default), charges the torso's
+A fifth, `height` (off by default), charges the torso's
 height above `HEIGHT_CEILING` on every step: on AntTrap's routes 2.3% of the shipped policy's episodes
 end with the torso leaping out of the healthy range's top (1 m), while its cruise keeps the torso below
 0.81 m 99% of the time (bench/dem_frontier.py; BENCHMARKS.md, session 22). The one-off `fall` charge
@@ -44,7 +42,6 @@ class RewardConfig:
     success: float = 5.0       # shaping: bonus on a step that ends within the success radius
     wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box (envs/model.py)
     fall: float = 0.0          # shaping: once, on the step the ant falls or turns over (the episode's last)
-    route_progress: float = 0.0  # shaping, training on routes only: per m/s along the route (envs/routes.py)
     height: float = 0.0        # shaping: per m of torso height above HEIGHT_CEILING, every step
 
     def to_dict(self) -> dict:

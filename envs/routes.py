@@ -1,7 +1,7 @@
 """Routes along the archive's cells: the evaluator's route follower, and routes to train on.
 
 `follow_route` hands the goal-conditioned policy its next goal along a planned path (the
-evaluator, `eval_corrected.RouteController`, and `render.py` use it). `RouteGoals` wraps a training
+evaluator, `route_following.RouteController`, and `render.py` use it). `RouteGoals` wraps a training
 vector env so that the policy learns on what the evaluation asks of it: every episode is a chain of
 routes, each a shortest path of the layout's cell graph (`envs.ground_truth.cell_graph`, from the
 geometry: the trainer may see the walls, the planner never does) to a random cell at most
@@ -14,14 +14,11 @@ import heapq
 from collections import deque
 
 import numpy as np
-from gymnasium import spaces
-from gymnasium.vector.utils import batch_space
 
 from envs.errors import UserError
 from envs.ground_truth import cell_graph
 
 PREVIEW_AHEAD = 1.0   # m: the preview is the first waypoint at least this far past the goal
-ROUTE_SPEED_CLIP = 5.0  # m/s: above any gait's speed; bounds a projection's jump from one leg to the next
 # m: how far a skipped waypoint may lie off the straight line to the look-ahead goal. The trap's cells
 # are 0.94 x 0.5 m, so a path heading between a row and a diagonal zigzags by up to about 0.3 m, and at
 # 0.25 the goal stays at each zigzag's corner, where the ant slows. `dijkstra_planner.py
@@ -103,8 +100,8 @@ def preview_points(wps: np.ndarray, goal_i: np.ndarray, last: np.ndarray, ahead:
     """The route's point after the goal (E, 2), m: the first waypoint past `goal_i` at least `ahead`
     m from it, else the final one; the goal itself once it is the final waypoint.
 
-    A policy that sees it (`ppo_goal.py --route-preview`) can tell a corner it should round at speed
-    from the end of the route, where it has to stop; without it both are the same nearing goal."""
+    A policy trained to see it (a checkpoint with the route preview inputs; `route_following.RouteController`
+    feeds them) can tell a corner it should round at speed from the end of the route, where it stops."""
     rows = np.arange(len(goal_i))
     goal = wps[rows, goal_i]
     k = np.arange(wps.shape[1])[None, :]
@@ -120,23 +117,6 @@ def segment_projection(xy: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[np
     return t, np.linalg.norm(xy - (a + t[..., None] * seg), axis=-1)
 
 
-def route_position(wps: np.ndarray, wp_i: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """How far along its route each torso is (E,), m: the arc length of its projection onto the
-    nearer of the two legs before waypoint `wp_i` (the one into it, and the one into the waypoint
-    just passed, within whose pass radius the ant may still be). wps (E, K, 2) padded waypoints."""
-    E, K = wp_i.shape[0], wps.shape[1]
-    rows = np.arange(E)
-    legs = np.linalg.norm(np.diff(wps, axis=1), axis=2)                          # (E, K - 1)
-    start = np.concatenate([np.zeros((E, 1)), np.cumsum(legs, axis=1)], axis=1)   # arc length at each waypoint
-    best_s, best_d = np.zeros(E), np.full(E, np.inf)
-    for back in (2, 1):
-        j = np.clip(wp_i - back, 0, K - 2)
-        t, d = segment_projection(xy, wps[rows, j], wps[rows, j + 1])
-        nearer = d < best_d
-        best_s[nearer], best_d[nearer] = (start[rows, j] + t * legs[rows, j])[nearer], d[nearer]
-    return best_s
-
-
 class RouteGoals:
     """A training vector env (`AntGoalVectorEnv`, built without goal resampling) whose goals follow
     routes; the same reset/step interface and spaces.
@@ -148,12 +128,7 @@ class RouteGoals:
     final cell to the end of the episode, and an ant that never trained to stand still beside a
     wall turns over there. After every step the goals are moved on by `follow_route` and the
     observations recomputed, so that reward (computed inside the step, toward the goal of that
-    step) and observation stay consistent. With `preview` the observations (n, 31) end with the
-    route's point after the goal relative to the torso (`preview_points`); an episode's last
-    observation, whose route has already been replaced, shows its goal there (a route's end).
-    The reward config's `route_progress` adds that many times the speed along the route (m/s, from
-    `route_position`; clipped to +-ROUTE_SPEED_CLIP) as `info["reward_route_progress"]`. Each route is
-    followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`). With
+    step) and observation stay consistent. Each route is followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`). With
     `off_axis_cost` or `turn_cost` above 0, a share `charged_fraction` of the routes is instead the
     cheapest path under the planner's heading charges (`heading_charge`; at most `max_route_cells`
     cells too): the long straight legs along rows and columns, joined by right-angle turns, that the
@@ -162,7 +137,7 @@ class RouteGoals:
     """
 
     def __init__(self, vec, max_route_cells: int = 12, lookahead: float = LOOKAHEAD, pass_radius: float = 0.5,
-                 hold_steps: int = 0, seed: int = 0, preview: bool = False,
+                 hold_steps: int = 0, seed: int = 0,
                  corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,), off_axis_cost: float = 0.0,
                  turn_cost: float = 0.0, charged_fraction: float = 1.0):
         if vec.sims.resample_goal_on_success:
@@ -171,11 +146,6 @@ class RouteGoals:
         self.num_envs = vec.num_envs
         self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
         self.observation_space, self.action_space = vec.observation_space, vec.action_space
-        self.preview = preview
-        if preview:
-            n = vec.single_observation_space.shape[0] + 2
-            self.single_observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
-            self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
         self.hold_steps = int(hold_steps)
         self.corner_tolerances = tuple(float(t) for t in corner_tolerances)
@@ -194,9 +164,6 @@ class RouteGoals:
         self.last = np.zeros(self.num_envs, dtype=int)
         self.wp_i = np.zeros(self.num_envs, dtype=int)
         self.hold_left = np.full(self.num_envs, -1)    # steps until the route ends; -1: final cell not reached
-        self.route_progress = float(vec.sims.reward_config.route_progress)
-        self.preview_xy = np.zeros((self.num_envs, 2))   # kept only with `preview`
-        self.route_s = np.zeros(self.num_envs)           # route_position after the last hand-on, kept only with route progress
 
     def route_from(self, xy: np.ndarray) -> np.ndarray:
         """Waypoints (k, 2), m: a shortest (or with the heading charges, cheapest) path from the free
@@ -265,18 +232,6 @@ class RouteGoals:
         self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, xy, self.pass_radius, self.lookahead,
                                          self.tolerance)
         self.sims.set_goal(self.wps[envs, goal_i], envs)
-        if self.preview:
-            self.preview_xy = preview_points(self.wps, goal_i, self.last)
-        if self.route_progress:
-            self.route_s = route_position(self.wps, self.wp_i, xy)
-
-    def _observe(self, obs: np.ndarray, live: np.ndarray) -> np.ndarray:
-        """`obs` with the preview columns appended (if on); rows not `live` show their goal there."""
-        if not self.preview:
-            return obs
-        ahead = obs[:, :2].copy()
-        ahead[live] += self.preview_xy[live] - self.sims.goals[live]
-        return np.concatenate([obs, ahead], axis=1)
 
     def reset(self, *, seed=None, options=None):
         _, info = self.vec.reset(seed=seed, options=options)
@@ -284,18 +239,11 @@ class RouteGoals:
             self.rng = np.random.default_rng(seed)
         self._start_routes(np.arange(self.num_envs))
         self._hand_on_goals()
-        every = np.arange(self.num_envs)
-        return self._observe(self.sims.observe(), every), {**info, "goal": self.sims.goals.copy()}
+        return self.sims.observe(), {**info, "goal": self.sims.goals.copy()}
 
     def step(self, actions):
         obs, reward, terminated, truncated, info = self.vec.step(actions)
         envs, xy = np.arange(self.num_envs), self.sims.xy()
-        if self.route_progress:
-            speed = (route_position(self.wps, self.wp_i, xy) - self.route_s) / self.sims.dt
-            term = self.route_progress * np.clip(speed, -ROUTE_SPEED_CLIP, ROUTE_SPEED_CLIP)
-            term[info["autoreset"]] = 0.0     # a reset step: the route was not walked
-            reward = reward + term
-            info["reward_route_progress"] = term
         arrived = ((self.hold_left < 0) & (self.wp_i == self.last) & ~info["autoreset"]
                    & (np.linalg.norm(xy - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
         info["goal_reached"] = arrived
@@ -306,7 +254,7 @@ class RouteGoals:
         self._hand_on_goals()
         live = np.flatnonzero(~(terminated | truncated))   # the others reset on the next step anyway
         obs[live] = self.sims.observe(live)
-        return self._observe(obs, live), reward, terminated, truncated, info
+        return obs, reward, terminated, truncated, info
 
     def close(self) -> None:
         self.vec.close()

@@ -131,6 +131,24 @@ def test_resume_continues_step_count_and_log(smoke_run, tmp_path, monkeypatch, c
     assert episodes_after[:len(episodes_before)] == episodes_before
 
 
+def test_resume_ignores_stored_options_that_no_longer_exist_with_a_warning(smoke_run, tmp_path, monkeypatch, capsys):
+    """A run started before options were removed (its checkpoint's args name them) resumes; each
+    removed option is named once, on one warning line."""
+    run = copy_run(smoke_run, tmp_path / "runs")
+    agent, meta = load_policy(run / "policy.safetensors")
+    meta["args"].update(frames=["r0"], goal_hold_steps=0, route_preview=False)
+    meta["args"]["reward"]["route_progress"] = 0.0
+    save_policy(run / "policy.safetensors", agent, meta)
+    train(monkeypatch, run.parent, "--run-name", "smoke", "--resume", "--total-timesteps", str(SMOKE_STEPS + 128))
+    out = capsys.readouterr()
+    warnings = [ln for ln in out.err.splitlines() if ln.startswith("warning:")]
+    assert len(warnings) == 2, out.err
+    assert warnings[0].endswith("ignored: --frames, --goal-hold-steps, --route-preview")
+    assert warnings[1].endswith("ignored: --reward.route-progress")
+    assert f"resuming {run} at step {SMOKE_STEPS:,}" in out.out
+    assert load_policy(run / "policy.safetensors")[1]["global_step"] == SMOKE_STEPS + 128
+
+
 def test_resume_refuses_other_num_envs(smoke_run, tmp_path, monkeypatch):
     run = copy_run(smoke_run, tmp_path / "runs")
     with pytest.raises(UserError, match="--num-envs 8"):
@@ -475,14 +493,6 @@ def test_the_route_preview_starts_as_the_source_and_a_single_goal_is_a_routes_en
         widen(seeing, seeing.hidden, preview=False)
 
 
-def test_training_in_frames_records_them_and_refuses_an_unknown_one(tmp_path, monkeypatch):
-    train(monkeypatch, tmp_path, "--run-name", "framed", "--total-timesteps", "256", "--frames", "r0", "mr90")
-    _, meta = load_policy(tmp_path / "framed" / "policy.safetensors")
-    assert meta["args"]["frames"] == ["r0", "mr90"]
-    with pytest.raises(UserError, match="unknown frame 'r45'"):
-        train(monkeypatch, tmp_path, "--run-name", "bad", "--frames", "r45")
-
-
 @pytest.mark.parametrize("flag", ["--checkpoint-every", "--num-envs", "--total-timesteps"])
 def test_nonpositive_settings_refused(tmp_path, monkeypatch, flag):
     with pytest.raises(UserError, match=f"{flag} must be at least 1, got 0"):
@@ -679,71 +689,6 @@ def test_preview_points_lie_past_the_goal_and_end_on_the_final_waypoint():
                                      [1.5, 1],      # round the corner: the direction after it
                                      [1.5, 1.5],    # less than 1 m left: the final waypoint
                                      [1.5, 1.5]])   # the goal is the final one: the goal itself
-
-
-def test_route_goals_show_the_preview_after_the_goal(tmp_path, monkeypatch, smoke_run):
-    from envs.routes import RouteGoals, preview_points
-    vec = _maze_vec(6, random_starts=True)
-    routes = RouteGoals(vec, max_route_cells=5, seed=0, preview=True)
-    assert routes.single_observation_space.shape == (31,) and routes.observation_space.shape == (6, 31)
-    obs, _ = routes.reset(seed=0)
-    np.testing.assert_allclose(obs[:, :29], vec.sims.observe())
-    goal_i = np.array([int(np.flatnonzero(np.all(routes.wps[e] == vec.sims.goals[e], axis=1))[0]) for e in range(6)])
-    np.testing.assert_allclose(obs[:, 29:], preview_points(routes.wps, goal_i, routes.last) - vec.sims.xy())
-    obs, _, term, trunc, _ = routes.step(np.zeros((6, 8)))
-    assert obs.shape == (6, 31)
-    live = ~(term | trunc)
-    np.testing.assert_allclose(obs[live, 29:], (routes.preview_xy - vec.sims.xy())[live])
-    # training with it starts from a policy without it, and only on routes
-    train(monkeypatch, tmp_path, "--run-name", "ahead", "--env", "ant_walls", "--random-starts", "--route-goals",
-          "--route-preview", "--route-cells", "6", "--total-timesteps", "256", "--reward.route-progress", "10",
-          "--init-from", str(smoke_run / "policy.safetensors"))
-    tuned, meta = load_policy(tmp_path / "ahead" / "policy.safetensors")
-    assert tuned.preview and meta["obs_dim"] == 31 and meta["args"]["route_preview"] is True
-    assert meta["reward_config"]["route_progress"] == 10.0
-    with pytest.raises(UserError, match="--route-preview needs --route-goals"):
-        train(monkeypatch, tmp_path, "--run-name", "alone", "--route-preview")
-    with pytest.raises(UserError, match=r"--route-corner-tolerances must be numbers 0 or more, got \[-0.1\]"):
-        train(monkeypatch, tmp_path, "--run-name", "bent", "--route-goals", "--route-corner-tolerances", "-0.1")
-    with pytest.raises(UserError, match="was trained with --route-preview: pass it"):
-        train(monkeypatch, tmp_path, "--run-name", "forgot", "--env", "ant_walls", "--route-goals",
-              "--init-from", str(tmp_path / "ahead" / "policy.safetensors"))
-
-
-def test_route_position_follows_the_legs_before_the_next_waypoint():
-    from envs.routes import route_position
-    path = np.array([[0, 0], [1, 0], [2, 0], [2, 1], [2, 2], [2, 2]], dtype=float)     # an L, padded
-    wps = np.repeat(path[None], 4, 0)
-    xy = np.array([[0.4, 0.1],     # on the first leg, heading for waypoint 1
-                   [1.9, 0.3],     # round the corner: waypoint 3 next, the leg into it is nearer
-                   [2.2, 1.5],     # past waypoint 3 (passed), on the leg into 4
-                   [5.0, 5.0]])    # far off: the nearer leg's end
-    np.testing.assert_allclose(route_position(wps, np.array([1, 3, 4, 4]), xy), [0.4, 2.3, 3.5, 4.0])
-
-
-def test_route_progress_pays_the_speed_along_the_route(tmp_path, monkeypatch):
-    from envs import RewardConfig
-    from envs.routes import RouteGoals
-    vec = _maze_vec(4, random_starts=True, reward_config=RewardConfig(route_progress=2.0))
-    routes = RouteGoals(vec, max_route_cells=5, seed=0)
-    routes.reset(seed=0)
-
-    def glide(idx, action):   # the torso glides at its goal at 1 m/s
-        before = vec.sims.xy(idx)
-        for i in idx.tolist():
-            d = vec.sims.goals[i] - vec.sims._qpos[i][:2]
-            vec.sims._qpos[i][:2] += d * min(1.0, vec.sims.dt / max(np.linalg.norm(d), 1e-9))
-        return before, vec.sims.qpos(idx), vec.sims.qvel(idx), None
-    vec.sims._physics = glide
-    terms = []
-    for _ in range(200):
-        _, reward, _, _, info = routes.step(np.zeros((4, 8)))
-        terms.append(info["reward_route_progress"])
-    terms = np.concatenate(terms)
-    assert np.median(terms[terms != 0]) == pytest.approx(2.0 * 1.0, abs=0.05)   # 2 per m/s, at 1 m/s along it
-    assert terms.max() <= 2.0 * 5.0
-    with pytest.raises(UserError, match="--reward.route-progress needs --route-goals"):
-        train(monkeypatch, tmp_path, "--run-name", "alone", "--reward.route-progress", "1")
 
 
 def test_charged_training_routes_run_along_rows_and_columns_and_turn_seldom():
