@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from envs import AntGoalSims, Layout, UserError
+from envs.validation import read_text
 
 # The paper's graph: each cell joined to its neighbours along the axes and the diagonals.
 NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if (di, dj) != (0, 0)]
@@ -178,12 +179,12 @@ class ProbeJournal:
         known: dict[tuple, Probe] = {}
         if not (self.resume and self.path is not None and self.path.exists()):
             return known
-        for line in self.path.read_text().splitlines():
+        for line in read_text(self.path, "--resume: the journal").splitlines():
             try:
                 j = json.loads(line)
-            except json.JSONDecodeError:     # a line cut short by the kill
+                trial_steps = j.get("trial_steps", [j["steps"]])
+            except (json.JSONDecodeError, KeyError, AttributeError):     # a line cut short by the kill
                 continue
-            trial_steps = j.get("trial_steps", [j["steps"]])
             if len(trial_steps) != trials:
                 raise UserError(f"--resume: the journal {self.path} was written with {len(trial_steps)} "
                                 f"trial(s) per probe, this run asks for {trials}; pass the same --trials")
