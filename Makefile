@@ -46,8 +46,10 @@ baselines: $(STAMP)
 	for r in map_elites_ant_trap_0 pga_me_ant_trap_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors; done
 	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3; done
 
-# what each method spent on its archive (results/search_cost.*, from the committed results/baselines/) and the new mazes
-# mapped by re-planning only (results/generalization.*, results/plan_<maze>.png; about 6 min on 2 cores)
+# what each method spent on its archive (results/search_cost.*, from the committed results/baselines/), the new mazes
+# mapped by re-planning only (results/generalization.*, results/plan_<maze>.png; about 6 min on 2 cores) and the
+# videos (results/video_<env>.webp; about 3 min each)
 analysis: $(STAMP)
 	$(BIN)/python bench/search_cost.py --runs results/baselines/*_0
 	$(BIN)/python bench/generalization.py
+	for e in ant_trap ant_maze; do MUJOCO_GL=egl $(BIN)/python render.py --plan results/plan_$$e.json; done

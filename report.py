@@ -36,7 +36,7 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
         if body:
             parts.append(body + "\n")
         for f in present:
-            parts.append(_img(f, results, f.stem) if f.suffix in (".png", ".gif") else
+            parts.append(_img(f, results, f.stem) if f.suffix in (".png", ".gif", ".webp") else
                          f"[{f.name}]({f.relative_to(results).as_posix()})")
             parts.append("")
             linked.append(f)
@@ -89,9 +89,10 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
         linked.append(gen)
     item("Videos",
          "The shipped policy following the plan toward the farthest reached cell, for up to 20 s of simulated time\n"
-         "(`--seconds`; waypoints white, goal red).",
+         "(`--seconds`): a top view of the route (yellow) beside a chase camera; the cell red, the goal handed to\n"
+         "the policy orange, the torso's track blue.",
          "MUJOCO_GL=egl python render.py --plan results/plan_<env>.json",
-         [results / f"video_{e}.gif" for e in ENVS])
+         [results / f"video_{e}.webp" for e in ENVS])
     return "\n".join(parts) + "\n", linked
 
 

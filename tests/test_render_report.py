@@ -14,7 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_render_frames_are_images():
-    """Frames of an episode: images of the scene that change as the ant moves, with the route's goal drawn (red).
+    """Frames of an episode, the top view beside the chase camera: images of the scene that change as the ant
+    moves, with the route's cell drawn (red).
     Planted bug it catches: blank frames (one colour, or the same picture every frame). Skipped only where
     `mujoco.Renderer` cannot be created (no OpenGL backend)."""
     import mujoco
@@ -29,11 +30,13 @@ def test_render_frames_are_images():
                                  width=96, height=72, fps=10)
     assert len(frames) >= 3
     for f in frames:
-        assert f.shape == (72, 96, 3) and f.dtype == np.uint8
-        assert len(np.unique(f.reshape(-1, 3), axis=0)) > 10
+        assert f.shape == (72, 2 * 96, 3) and f.dtype == np.uint8
+        for view in (f[:, :96], f[:, 96:]):
+            assert len(np.unique(view.reshape(-1, 3), axis=0)) > 10
     assert any(not np.array_equal(a, b) for a, b in zip(frames, frames[1:]))      # the ant moves
-    red = (frames[-1][..., 0] > 150) & (frames[-1][..., 1] < 80) & (frames[-1][..., 2] < 80)
-    assert red.sum() >= 4                                                          # the goal marker
+    top = frames[-1][:, :96]
+    red = (top[..., 0] > 150) & (top[..., 1] < 80) & (top[..., 2] < 80)
+    assert red.sum() >= 4                                                          # the route's cell
 
 
 def test_render_unreached_cell_lists_reachable(tmp_path):
