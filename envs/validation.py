@@ -119,9 +119,9 @@ OPTION_RANGES: dict[str, Range] = {
     "success_radius": DISTANCE, "goal_radius": DISTANCE, "lookahead": DISTANCE, "lookaheads": DISTANCE,
     "pass_radius": DISTANCE, "hold_radius": DISTANCE0, "hold_clearance": DISTANCE,
     "corner_tolerance": DISTANCE0, "corner_tolerances": DISTANCE0, "route_corner_tolerances": DISTANCE0,
-    "turn_rate": Range(0, 1e5, low_open=True), "stall_steps": STEPS0, "episode_length": STEPS,
+    "stall_steps": STEPS0, "episode_length": STEPS,
     "episode_lengths": STEPS, "max_steps": STEPS, "steps": STEPS, "probe_steps": STEPS,
-    "hold_steps": STEPS0, "goal_hold_steps": STEPS0, "route_hold_steps": STEPS0,
+    "hold_steps": STEPS0, "route_hold_steps": STEPS0,
     "distances": DISTANCE, "distance": DISTANCE, "milestone": DISTANCE,
     # evaluation (eval_corrected.py and the bench tools built on it)
     "num_evals": Range(1, 100_000, integer=True), "evals": Range(0, 100_000, integer=True),
@@ -137,12 +137,12 @@ OPTION_RANGES: dict[str, Range] = {
     "route_off_axis_cost": COST, "route_turn_cost": COST, "route_charged_fraction": FRACTION,
     "checkpoint_every": COUNT, "eval_every": COUNT,
     **{f"reward.{k}": ANY for k in ("goal", "ctrl", "orientation", "angvel", "alive", "progress",
-                                                  "success", "wall_contact", "fall", "route_progress", "height")},
+                                                  "success", "wall_contact", "fall", "height")},
     # planning (dijkstra_planner.py, route_pool.py)
     "band": Range(0, 1e6), "edge_speed": Range(0, 100), "contact_cost": COST, "off_axis_cost": COST,
     "turn_cost": COST, "route_trials": COUNT0, "runoff_routes": COUNT0, "runoff_trials": COUNT,
-    "hazard_rounds": COUNT0, "hazard_walks": COUNT, "hazard_cost": COST, "hazard_prior": COST,
-    "start_seeds": Range(1, 10_000, integer=True), "neighbour_radius": DISTANCE0,
+    "hazard_rounds": COUNT0, "hazard_walks": COUNT, "hazard_cost": COST,
+    "start_seeds": Range(1, 10_000, integer=True),
     "margin": Range(0, 100, integer=True), "trials": Range(1, 1000, integer=True),
     "min_successes": Range(1, 1000, integer=True), "trial_noise": Range(0, 10), "trial_shift": DISTANCE0,
     # baselines (baselines/map_elites.py, pga_me.py)

@@ -120,3 +120,17 @@ def test_the_evaluator_follows_by_the_plans_recipe_unless_told(tmp_path):
     old = tmp_path / "old.json"
     old.write_text(json.dumps({"cells": []}))           # a plan from before the recipes: today's defaults
     assert replace(ec.parse_args(["--plan", str(old)]), plan=ec.Args.plan) == ec.Args()
+
+
+def test_a_plan_made_before_the_recipes_is_followed_by_todays_defaults_or_the_recipe_named():
+    """results/plan_ant_trap.json records options since removed (--frame-risk, --route-score, ...) and no
+    recipe: the evaluator loads it and follows it as before; the maze plan with --recipe maze as
+    `make reproduce` evaluates it."""
+    trap = str(ROOT / "results" / "plan_ant_trap.json")
+    assert "frame_risk" in json.loads(Path(trap).read_text())["args"]
+    _, _, controller, cells, _, _, source, _ = ec.plan_units(ec.parse_args(["--plan", trap]))
+    assert (controller.lookahead, controller.pass_radius, controller.stall_steps) == (2.0, 0.5, 0)
+    assert source["follow"] == "default" and len(cells) > 900
+    maze = str(ROOT / "results" / "plan_ant_maze.json")
+    _, _, controller, _, _, _, source, _ = ec.plan_units(ec.parse_args(["--plan", maze, "--recipe", "maze"]))
+    assert controller.stall_steps == 40 and source["hold_clearance"] == 0.75 and source["held_off_walls"] > 0
