@@ -62,8 +62,7 @@ class Args:
     plan: str = "results/plan_ant_trap.json"
     """plan JSON written by dijkstra_planner.py"""
     archive: str | None = None
-    """instead of a plan: a baseline's archive.safetensors (baselines/map_elites.py, pga_me.py);
-    every elite is re-evaluated, its target the centre of the cell it was stored in"""
+    """instead of a plan: a baseline's archive.safetensors, every elite re-evaluated toward its cell's centre"""
     ckpt: str | None = None
     """policy checkpoint; default: the one recorded in the plan"""
     env: str | None = None

@@ -33,16 +33,26 @@ HEIGHT_CEILING = 0.8    # m: the `height` charge starts here (the cruise's 99th 
 
 @dataclass(frozen=True)
 class RewardConfig:
-    goal: float = -0.02        # c_g: distance penalty, d^2 beyond 1 m, d within
-    ctrl: float = -0.05        # c_a: on ||a||^2, a in [-1, 1]^8
-    orientation: float = -0.05  # c_R: on |roll| + |pitch| (rad)
-    angvel: float = -0.01      # c_w: on ||torso angular velocity|| (rad/s)
-    alive: float = 1.0         # c_alive * r_alive per healthy step
-    progress: float = 2.0      # shaping: per m/s of velocity toward the goal
-    success: float = 5.0       # shaping: bonus on a step that ends within the success radius
-    wall_contact: float = 0.0  # shaping: on a step that ends with the ant touching a wall or box (envs/model.py)
-    fall: float = 0.0          # shaping: once, on the step the ant falls or turns over (the episode's last)
-    height: float = 0.0        # shaping: per m of torso height above HEIGHT_CEILING, every step
+    goal: float = -0.02
+    """c_g: distance penalty, d^2 beyond 1 m, d within"""
+    ctrl: float = -0.05
+    """c_a: on ||a||^2, a in [-1, 1]^8"""
+    orientation: float = -0.05
+    """c_R: on |roll| + |pitch| (rad)"""
+    angvel: float = -0.01
+    """c_w: on ||torso angular velocity|| (rad/s)"""
+    alive: float = 1.0
+    """c_alive * r_alive per healthy step"""
+    progress: float = 2.0
+    """shaping: per m/s of velocity toward the goal"""
+    success: float = 5.0
+    """shaping: bonus on a step that ends within the success radius"""
+    wall_contact: float = 0.0
+    """shaping: on a step that ends with the ant touching a wall or box (envs/model.py)"""
+    fall: float = 0.0
+    """shaping: once, on the step the ant falls or turns over (the episode's last)"""
+    height: float = 0.0
+    """shaping: per m of torso height above HEIGHT_CEILING, every step"""
 
     def to_dict(self) -> dict:
         return asdict(self)
