@@ -19,12 +19,12 @@ and CPU per env step of (c) within 1.1x of (a).
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import sys
 import time
+from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
 from typing import Callable
@@ -32,13 +32,14 @@ from typing import Callable
 import gymnasium
 import mujoco
 import numpy as np
+import tyro
 from mujoco import rollout
 
 ROOT = Path(__file__).resolve().parent.parent
 
 from envs import ACT_DIM, AntGoalEnv, AntGoalVectorEnv, load_layout, run_cli  # noqa: E402
-from envs.errors import UserError  # noqa: E402
 from envs.model import FRAME_SKIP, build_model  # noqa: E402
+from envs.validation import check_args  # noqa: E402
 
 OUT = ROOT / "bench" / "results" / "bench_env.json"
 NPOOL = 8      # distinct random action batches, cycled, so that drawing them is not timed
@@ -198,26 +199,33 @@ def write_json(path: Path, payload: dict) -> None:
     os.replace(tmp, path)
 
 
+@dataclass
+class Args:
+    layouts: tuple[str, ...] = ("ant_maze", "ant_trap")
+    """layouts to measure, each with its own model"""
+    seconds: float = 1.0
+    """duration of each measurement (s)"""
+    repeats: int = 1
+    """round-robin passes over the measurements; the median is reported"""
+    sizes: tuple[int, ...] = (256, 1024)
+    """batch sizes of the rollout ceiling and the vector env"""
+    nthread: int = 2
+    """threads of the rollout and the vector env"""
+    out: str = str(OUT)
+    """JSON file to write"""
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--layouts", nargs="+", default=["ant_maze", "ant_trap"])
-    p.add_argument("--seconds", type=float, default=1.0, help="duration of each measurement (s)")
-    p.add_argument("--repeats", type=int, default=1, help="round-robin passes; the median is reported")
-    p.add_argument("--sizes", type=int, nargs="+", default=[256, 1024], help="native / rollout batch sizes")
-    p.add_argument("--nthread", type=int, default=2)
-    p.add_argument("--out", type=Path, default=OUT)
-    a = p.parse_args()
-    if a.seconds <= 0 or a.repeats < 1 or a.nthread < 1 or min(a.sizes) < 1:
-        raise UserError("--seconds must be > 0 and --repeats, --nthread, --sizes >= 1")
+    a = check_args(tyro.cli(Args, description=__doc__.split("\n\n")[0]))
     for name in a.layouts:
         load_layout(name)                    # fail on a bad name before any measurement
     load_before = os.getloadavg()
     t0 = time.time()
-    results = {name: bench_layout(name, a.sizes, a.nthread, a.seconds, a.repeats) for name in a.layouts}
+    results = {name: bench_layout(name, list(a.sizes), a.nthread, a.seconds, a.repeats) for name in a.layouts}
     table, checks = markdown(results), targets(results)
     print(table)
     print("\n".join(checks))
-    write_json(a.out, {
+    write_json(Path(a.out), {
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         "wall_s": round(time.time() - t0, 1),
@@ -225,7 +233,7 @@ def main() -> None:
                     "python": platform.python_version(), "mujoco": mujoco.__version__,
                     "gymnasium": gymnasium.__version__,
                     "loadavg_before": load_before, "loadavg_after": os.getloadavg()},
-        "args": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(a).items() if k != "out"},
+        "args": {k: v for k, v in asdict(a).items() if k != "out"},
         "results": results,
         "targets": checks,
         "table": table,

@@ -54,8 +54,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 import ppo_goal  # noqa: E402
 from bench.bench_env import native_stepper, rollout_stepper, timed  # noqa: E402
-from envs import load_layout  # noqa: E402
+from envs import load_layout, run_cli  # noqa: E402
 from envs.model import FRAME_SKIP, build_model  # noqa: E402
+from envs.validation import check_args  # noqa: E402
 from mcap_log import read_messages  # noqa: E402
 
 TARGET_VS_SB3 = 10.0
@@ -71,7 +72,9 @@ class Args:
     physics_seconds: float = 2.0
     """seconds per physics-ceiling measurement"""
     num_envs: int = 128
+    """envs of the trainer, the rollout ceiling and the vector env"""
     nthread: int = 2
+    """physics threads"""
     out: str = str(ROOT / "bench" / "results" / "bench_ppo.json")
 
 
@@ -177,7 +180,7 @@ def write_json_atomic(path: Path, obj: dict) -> None:
 
 
 def main() -> None:
-    args = tyro.cli(Args)
+    args = check_args(tyro.cli(Args))
     default_threads = torch.get_num_threads()
     load_start = os.getloadavg()
     t_start = time.time()
@@ -241,4 +244,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    run_cli(main)

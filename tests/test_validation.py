@@ -352,8 +352,7 @@ def test_every_numeric_option_of_every_command_line_has_a_declared_range():
 
 
 def test_every_command_line_checks_its_options():
-    # the two simulator-throughput harnesses are left out: they run fixed workloads sized by their options
-    for name in set(cli_modules()) - {"bench.bench_env", "bench.bench_ppo"}:
+    for name in cli_modules():
         source = (ROOT / Path(*name.split("."))).with_suffix(".py").read_text()
         assert "check_args(" in source or "QDRun(" in source, f"{name} does not call envs.validation.check_args"
 
