@@ -171,37 +171,3 @@ class FramedAgent:
 def in_frame(agent, name: str):
     """`agent` run through the frame called `name` (a `FramedAgent`); the agent itself for r0."""
     return agent if name == IDENTITY else FramedAgent(agent, frame_named(name))
-
-
-class FramedVectorEnv:
-    """A vector env whose env i runs through frame `names[i % len(names)]`: its observations are
-    seen through that frame and the actions it is given are mapped back. A policy trained on it
-    learns in every frame at once, on-policy: what it samples is, up to the frame's relabelling,
-    what the ant does (the planner and evaluator run the network through the same frames)."""
-
-    def __init__(self, vec, names: tuple[str, ...]):
-        self.vec, self.frames = vec, [frame_named(n) for n in names]
-        self.num_envs = vec.num_envs
-        self.rows = [np.arange(i, self.num_envs, len(self.frames)) for i in range(len(self.frames))]
-        self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
-        self.observation_space, self.action_space = vec.observation_space, vec.action_space
-
-    def _seen(self, obs: np.ndarray) -> np.ndarray:
-        out = np.array(obs, dtype=float)
-        for f, rows in zip(self.frames, self.rows):
-            out[rows] = f.obs(out[rows])
-        return out
-
-    def reset(self, *, seed=None, options=None):
-        obs, info = self.vec.reset(seed=seed, options=options)
-        return self._seen(obs), info
-
-    def step(self, actions):
-        acts = np.array(actions, dtype=float)
-        for f, rows in zip(self.frames, self.rows):
-            acts[rows] = f.action_back(acts[rows])
-        obs, reward, terminated, truncated, info = self.vec.step(acts)
-        return self._seen(obs), reward, terminated, truncated, info
-
-    def close(self) -> None:
-        self.vec.close()

@@ -7,13 +7,9 @@ turns a left turn into a right one, so the table of one frame gives every frame'
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
-from envs.errors import UserError
-from envs.symmetry import FRAMES, IDENTITY, Frame
-from envs.validation import read_text
+from envs.symmetry import Frame
 
 HEADINGS = ("E", "N", "W", "S")   # index h: the heading h quarter turns counter-clockwise from +x
 SIDES = ("left", "right")
@@ -53,35 +49,3 @@ def route_risk(poly: np.ndarray, per_turn: np.ndarray, per_km: np.ndarray, frame
     turns = per_turn[seen_heading(frame, r["heading"]), side].sum()
     straight = np.maximum(r["leg_length"] - 2 * turn_window, 0.0)   # a turn's window takes a bit of both its legs
     return float(turns + (straight / 1000.0 * per_km[seen_heading(frame, r["leg_heading"])]).sum())
-
-
-def load_turn_table(path: str) -> dict:
-    """A `bench/turn_stability.py --out` table of the policy as it is (frame r0): per_turn (4, 2),
-    per_km (4,), turn_window (m); a `UserError` naming the file if it is not one."""
-    import json
-
-    if not Path(path).is_file():
-        raise UserError(f"turn table {path} not found: write one with bench/turn_stability.py --out {path}")
-    try:
-        t = json.loads(read_text(path, "turn table"))
-        table = {"per_turn": np.array([[t["turns"][f"{h} {s}"]["per_turn"] for s in SIDES] for h in HEADINGS], dtype=float),
-                 "per_km": np.array([t["legs"][h]["per_km"] for h in HEADINGS], dtype=float),
-                 "turn_window": float(t["turn_window"])}
-        frame = t["frame"]
-    except FileNotFoundError:
-        raise UserError(f"turn table {path} not found: write one with bench/turn_stability.py --out {path}") from None
-    except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise UserError(f"{path} is not a bench/turn_stability.py table ({type(e).__name__}: {e})") from None
-    if not (np.isfinite(table["per_turn"]).all() and np.isfinite(table["per_km"]).all()):
-        raise UserError(f"{path}: its rates must be finite numbers")
-    if frame != IDENTITY:
-        raise UserError(f"{path} was measured through the frame {frame}: measure the policy as it is "
-                        f"(bench/turn_stability.py --frame {IDENTITY})")
-    return table
-
-
-def safest_frame(poly: np.ndarray, table: dict) -> str:
-    """The name of the frame in which a walk of the polyline (k, 2) risks the fewest upsets by `table`
-    (`load_turn_table`); the first of FRAMES (r0, the policy as it is) among equals."""
-    risks = [route_risk(poly, table["per_turn"], table["per_km"], f, table["turn_window"]) for f in FRAMES]
-    return FRAMES[int(np.argmin(risks))].name

@@ -1,16 +1,13 @@
 """The ant's symmetries (envs/symmetry.py) map trajectories onto trajectories."""
 from __future__ import annotations
 
-import json
-
 import mujoco
 import numpy as np
 import pytest
 
 from envs import load_layout
 from envs.model import FRAME_SKIP, build_model
-from envs import AntGoalVectorEnv
-from envs.symmetry import FRAMES, Frame, FramedAgent, FramedVectorEnv, frame_named
+from envs.symmetry import FRAMES, Frame, FramedAgent, frame_named
 
 
 def _state_obs(d: mujoco.MjData, goal: np.ndarray) -> np.ndarray:
@@ -82,25 +79,6 @@ def test_frames_compose_to_the_identity_and_act_through_the_policy():
     np.testing.assert_allclose(framed.act(obs), obs[:, 7:15])
 
 
-def test_a_framed_vector_env_sees_and_acts_through_each_envs_frame():
-    names = ("r0", "r90", "mr180")
-    raw, framed = AntGoalVectorEnv(6, "ant_trap", nthread=1), FramedVectorEnv(AntGoalVectorEnv(6, "ant_trap", nthread=1), names)
-    obs_raw, _ = raw.reset(seed=3)
-    obs_framed, _ = framed.reset(seed=3)
-    frames = [frame_named(names[i % 3]) for i in range(6)]
-    rng = np.random.default_rng(0)
-    for _ in range(5):
-        for i, f in enumerate(frames):        # env i's observation is its raw one through frame i mod 3
-            np.testing.assert_allclose(obs_framed[i:i + 1], f.obs(obs_raw[i:i + 1]), atol=1e-9)
-        a = rng.uniform(-1, 1, (6, 8))          # the action the policy picks in its frame ...
-        back = np.concatenate([f.action_back(a[i:i + 1]) for i, f in enumerate(frames)])
-        obs_raw, r_raw, *_ = raw.step(back)     # ... is the ant's action mapped back
-        obs_framed, r_framed, *_ = framed.step(a)
-        np.testing.assert_allclose(r_framed, r_raw)
-    assert not np.allclose(obs_framed[1], obs_raw[1])   # a turned frame does change what env 1 sees
-    raw.close(), framed.close()
-
-
 def test_frame_names_expand_all_anywhere_and_keep_each_frame_once():
     from envs import UserError
     from envs.symmetry import FRAMES, frame_names
@@ -133,7 +111,7 @@ def test_a_frame_walks_each_heading_as_the_policy_walks_the_heading_its_observat
 
 
 def test_route_risk_reads_the_policys_rates_at_the_headings_and_sides_a_frame_shows_it():
-    from envs.turns import route_risk, safest_frame
+    from envs.turns import route_risk
     per_turn = np.arange(8, dtype=float).reshape(4, 2) / 100     # [heading, side]: E l, E r, N l, N r, ...
     per_km = np.array([1.0, 2.0, 3.0, 4.0])
     poly = np.array([[0, 0], [4, 0], [4, 4]], dtype=float)     # east 4 m, then left, north 4 m
@@ -142,26 +120,3 @@ def test_route_risk_reads_the_policys_rates_at_the_headings_and_sides_a_frame_sh
     # r90 shows E as N and N as W; mr0 keeps E, shows N as S and the left turn as a right one
     assert route_risk(poly, per_turn, per_km, frame_named("r90"), 1.0) == pytest.approx(0.02 + straight / 2 * (2 + 3))
     assert route_risk(poly, per_turn, per_km, frame_named("mr0"), 1.0) == pytest.approx(0.01 + straight / 2 * (1 + 4))
-    # with E and N cheap everywhere, the safest frame is the one that turns left from E: r0 (first among equals)
-    assert safest_frame(poly, {"per_turn": per_turn, "per_km": np.zeros(4), "turn_window": 1.0}) == "r0"
-    # make the policy's left turn from S its only safe turn: only r270 shows E as S and keeps the left turn left
-    risky = np.ones((4, 2))
-    risky[3, 0] = 0.0
-    assert safest_frame(poly, {"per_turn": risky, "per_km": np.zeros(4), "turn_window": 1.0}) == "r270"
-
-
-def test_a_turn_table_that_is_not_one_is_one_line(tmp_path):
-    from envs import UserError
-    from envs.turns import load_turn_table
-    with pytest.raises(UserError, match="not found"):
-        load_turn_table(str(tmp_path / "none.json"))
-    (tmp_path / "t.json").write_text('{"turns": {}}')
-    with pytest.raises(UserError, match="is not a bench/turn_stability.py table"):
-        load_turn_table(str(tmp_path / "t.json"))
-    rows = {"turns": {f"{h} {s}": {"per_turn": 0.01} for h in "ENWS" for s in ("left", "right")},
-            "legs": {h: {"per_km": 1.0} for h in "ENWS"}, "turn_window": 1.0}
-    (tmp_path / "r90.json").write_text(json.dumps({**rows, "frame": "r90"}))
-    with pytest.raises(UserError, match="measure the policy as it is"):
-        load_turn_table(str(tmp_path / "r90.json"))
-    (tmp_path / "r0.json").write_text(json.dumps({**rows, "frame": "r0"}))
-    assert load_turn_table(str(tmp_path / "r0.json"))["per_turn"].shape == (4, 2)
