@@ -1,6 +1,6 @@
 """Episode journals: an evaluation's results written batch by batch, so a stopped run resumes.
 
-`eval_corrected.evaluate_units` runs its episodes in fixed batches; with a journal it appends each
+`route_following.evaluate_units` runs its episodes in fixed batches; with a journal it appends each
 finished batch's per-episode results to a JSON-lines file, and a run given `resume=True` reads them
 back instead of simulating those batches again. The planner's walks (`dijkstra_planner.py
 --route-trials`, tens of minutes on AntTrap) and `eval_corrected.py` both journal this way.

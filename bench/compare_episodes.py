@@ -84,12 +84,12 @@ def per_cell(ep: dict[str, np.ndarray], layout: Layout) -> dict[tuple[int, int],
 
 
 def same_waypoints(a, b) -> bool:
-    """Whether two `eval_corrected.Route`s pass the same waypoints."""
+    """Whether two `route_following.Route`s pass the same waypoints."""
     return a.waypoints.shape == b.waypoints.shape and np.allclose(a.waypoints, b.waypoints)
 
 
 def same_route(a, b) -> bool:
-    """Whether two `eval_corrected.Route`s are walked alike: the same frame, corner tolerance and waypoints."""
+    """Whether two `route_following.Route`s are walked alike: the same frame, corner tolerance and waypoints."""
     return a.frame == b.frame and a.corner_tolerance == b.corner_tolerance and same_waypoints(a, b)
 
 

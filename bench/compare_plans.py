@@ -4,8 +4,8 @@
     python bench/compare_plans.py --plans P --radii 0 2.2        # also the ground truth's path lengths
 
 For each plan: how many of its routes are at most L m long (from the start, as followed:
-`eval_corrected.route_legs`) and their mean number of waypoints. With two plans and `--evals N`,
-every route of both is followed N times (`eval_corrected.evaluate_routes`, the evaluator's rule),
+`route_following.route_legs`) and their mean number of waypoints. With two plans and `--evals N`,
+every route of both is followed N times (`route_following.evaluate_routes`, the evaluator's rule),
 and the cells one plan reaches in more of its N episodes than the other are counted, split by the
 side of the layout's start they lie on (y below or above it: on AntTrap the two ways out of the U).
 `--radii` counts the cells within L m of the start on the ground-truth graph (`envs.ground_truth.cell_graph`:

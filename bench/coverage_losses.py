@@ -2,7 +2,7 @@
 
     python bench/coverage_losses.py --plan results/generalization_plans/plan_maze_3x2_s4.json --num-evals 2
 
-Re-evaluates a plan with the evaluator's rule (`eval_corrected.evaluate_routes`, independent reset
+Re-evaluates a plan with the evaluator's rule (`route_following.evaluate_routes`, independent reset
 noise) and sorts every ground-truth reachable cell that the corrected archive leaves empty by the
 first cause that fits its own route's episodes:
   - unmapped: the plan has no route to it;

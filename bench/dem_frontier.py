@@ -5,7 +5,7 @@
 The table's main row scores every cell the planner mapped. On AntTrap most of the DEM comes from
 cells whose routes are too long for the 250-step episode: the ant is still on its way when the
 episode ends. Leaving such cells out lowers the DEM and loses the cells that their routes' episodes
-filled on the way. This runs the table's episodes once (`eval_corrected.evaluate_routes`, the
+filled on the way. This runs the table's episodes once (`route_following.evaluate_routes`, the
 evaluator's rule and seeds, so the first row equals the table's), then scores subsets of the cells chosen by
 the planner's own walks (`route_trials` in the plan, walked from reset noise the evaluator never
 uses): the share of walks that ended inside the cell, and their mean arrival step (a walk that never

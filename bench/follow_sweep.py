@@ -3,7 +3,7 @@
     python bench/follow_sweep.py --plan results/plan_ant_trap.json --num-evals 10 --corner-tolerances 0.25 0.4
     python bench/follow_sweep.py --episode-lengths 250 263 275 --out bench/results/follow_sweep_horizon.json
 
-Re-evaluates the plan's routes (the evaluator's rule, `eval_corrected.evaluate_units`, independent
+Re-evaluates the plan's routes (the evaluator's rule, `route_following.evaluate_units`, independent
 reset noise, seed 0) once per setting, changing one thing at a time from the evaluator's defaults:
   - `--episode-lengths`: the episode runs this many steps instead of the task's. A walk of
     T * (1 + x) steps is what an ant x faster along the same routes would get done in T, so this

@@ -6,7 +6,7 @@ the side it turns to, and per km along each heading, on the open floor.
 The routes are staircases on `ant_open`: `--legs` legs of `--leg` m, alternating between two
 perpendicular headings (E and N, N and W, W and S, S and E, each pair started either way: 8 routes),
 with waypoints every `--spacing` m (the maze's cell), each walked `--evals` times with the evaluator's
-rule (`eval_corrected.evaluate_routes`: look-ahead, pass radius, the policy's mean action) through
+rule (`route_following.evaluate_routes`: look-ahead, pass radius, the policy's mean action) through
 the symmetry `--frame`. Each of the 8 turn types (heading E, N, W or S; turning left or right) is
 turned in 2 of the routes, 3-4 times each. An upset (a fall, or ending on the back) before arrival
 is placed at the projection of its final xy on the route and counted as `bench/upset_places.py`
