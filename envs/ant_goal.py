@@ -34,7 +34,7 @@ SIGHT_CLEARANCE = 0.5                   # goals in sight: the torso's straight p
 CANDIDATES = 64                         # draws per random start or goal in sight, tested at once
 CLEARANCE_STEP = 0.1                    # raster spacing (m) of the wall clearance those draws look up
 REWARD_TERMS = ("reward_goal", "reward_ctrl", "reward_orientation", "reward_angvel", "reward_alive",
-                "reward_progress", "reward_success", "reward_wall_contact", "reward_fall", "reward_height")
+                "reward_progress", "reward_success", "reward_wall_contact", "reward_fall")
 
 
 def _observation_space() -> spaces.Box:
@@ -303,7 +303,7 @@ class AntGoalSims:
         dist = np.linalg.norm(self.goals[idx] - xy, axis=1)
         success = dist < self.success_radius
         terms = goal_reward_terms(self.reward_config, dist, dist_before, action, qpos[:, 3:7], qvel[:, 3:6],
-                                  healthy, success, self.dt, touch, qpos[:, 2])
+                                  healthy, success, self.dt, touch)
         reward = sum(terms.values())   # term by term: the same rounding for one env as for N (np.sum pairs 8 rows)
         self.elapsed[idx] += 1
         terminated = ~healthy

@@ -14,21 +14,12 @@ turned over in 22% of the episodes among a maze's walls and in 0.8% with the wal
 (BENCHMARKS.md, "Walls turn the ant over"). A fourth, `fall` (off by default), is a one-off charge on
 the step an episode ends unhealthy (fallen, or turned over with `flip_terminates`): ending early
 already forfeits the rest of the episode's reward, and this makes it cost more than a fast gait gains.
-A fifth, `height` (off by default), charges the torso's
-height above `HEIGHT_CEILING` on every step: on AntTrap's routes 2.3% of the shipped policy's episodes
-end with the torso leaping out of the healthy range's top (1 m), while its cruise keeps the torso below
-0.81 m 99% of the time (bench/dem_frontier.py; BENCHMARKS.md, session 22). The one-off `fall` charge
-comes after the leap; this one is felt on the way up. A 10M-step fine-tune with it (`ft_height`) fell no
-less in training and upset more on the trap (BENCHMARKS.md, "A charge on the torso's height").
 """
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
 import numpy as np
-
-
-HEIGHT_CEILING = 0.8    # m: the `height` charge starts here (the cruise's 99th percentile, 0.2 m below a leap's end)
 
 
 @dataclass(frozen=True)
@@ -51,8 +42,6 @@ class RewardConfig:
     """shaping: on a step that ends with the ant touching a wall or box (envs/model.py)"""
     fall: float = 0.0
     """shaping: once, on the step the ant falls or turns over (the episode's last)"""
-    height: float = 0.0
-    """shaping: per m of torso height above HEIGHT_CEILING, every step"""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -74,11 +63,9 @@ def torso_up(quat: np.ndarray) -> np.ndarray:
 
 def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarray, action: np.ndarray,
                       quat: np.ndarray, angvel: np.ndarray, healthy: np.ndarray, success: np.ndarray,
-                      dt: float, wall_contact: np.ndarray | None = None,
-                      torso_z: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                      dt: float, wall_contact: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Each term of the training reward, shape (n,). Their sum is the reward. `wall_contact` (n,)
-    bool: the ant touches a wall (None: not computed, the term is 0); `torso_z` (n,): torso heights (m;
-    None: the `height` term is 0)."""
+    bool: the ant touches a wall (None: not computed, the term is 0)."""
     roll, pitch = roll_pitch(quat)
     return {
         "reward_goal": cfg.goal * np.where(dist >= 1.0, dist ** 2, dist),
@@ -91,8 +78,6 @@ def goal_reward_terms(cfg: RewardConfig, dist: np.ndarray, dist_before: np.ndarr
         "reward_wall_contact": cfg.wall_contact * (np.zeros(len(dist)) if wall_contact is None
                                                    else wall_contact.astype(float)),
         "reward_fall": cfg.fall * (~healthy).astype(float),
-        "reward_height": cfg.height * (np.zeros(len(dist)) if torso_z is None
-                                       else np.maximum(torso_z - HEIGHT_CEILING, 0.0)),
     }
 
 

@@ -137,7 +137,7 @@ OPTION_RANGES: dict[str, Range] = {
     "route_off_axis_cost": COST, "route_turn_cost": COST, "route_charged_fraction": FRACTION,
     "checkpoint_every": COUNT, "eval_every": COUNT,
     **{f"reward.{k}": ANY for k in ("goal", "ctrl", "orientation", "angvel", "alive", "progress",
-                                                  "success", "wall_contact", "fall", "height")},
+                                                  "success", "wall_contact", "fall")},
     # planning (dijkstra_planner.py, route_pool.py)
     "band": Range(0, 1e6), "edge_speed": Range(0, 100), "contact_cost": COST, "off_axis_cost": COST,
     "turn_cost": COST, "route_trials": COUNT0, "runoff_routes": COUNT0, "runoff_trials": COUNT,

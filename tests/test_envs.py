@@ -381,25 +381,6 @@ def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_term
     assert list(info["reward_fall"]) == [0.0, -7.0 if flip_terminates else 0.0]
 
 
-def test_the_height_charge_grows_with_the_torso_above_the_ceiling_and_is_off_below_it():
-    import mujoco
-    from envs.reward import HEIGHT_CEILING, RewardConfig
-    vec = AntGoalVectorEnv(3, "ant_open", nthread=1, reward_config=RewardConfig(height=-10.0))
-    vec.reset(seed=0)
-    vec.sims.bind("qpos")[:, 2] = (0.55, HEIGHT_CEILING + 0.05, HEIGHT_CEILING + 0.15)
-    vec.sims.bind("qvel")[:, 2] = 0.0
-    vec.sims.forward()
-    zs_before = vec.sims.qpos()[:, 2]
-    _, _, terminated, _, info = vec.step(np.zeros((3, 8)))
-    zs = vec.sims.qpos()[:, 2]
-    assert not terminated.any() and np.allclose(zs, zs_before, atol=0.05)    # one step moves the torso little
-    np.testing.assert_allclose(info["reward_height"], -10.0 * np.maximum(zs - HEIGHT_CEILING, 0.0))
-    assert info["reward_height"][0] == 0.0 and info["reward_height"][2] < info["reward_height"][1] < 0.0
-    off = AntGoalVectorEnv(1, "ant_open", nthread=1)          # the default charges nothing
-    off.reset(seed=0)
-    assert off.step(np.zeros((1, 8)))[4]["reward_height"][0] == 0.0
-
-
 def _corridor_layout(**fields) -> envs.Layout:
     """A 2 m wide corridor between two box walls along x (the walls' faces at y = +-1)."""
     d = json.loads((envs.layout.LAYOUT_DIR / "ant_open.json").read_text())
