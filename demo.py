@@ -1,4 +1,4 @@
-"""`make demo`: the shipped policy maps AntTrap with Dijkstra and scores the plan (about 8 minutes on 2 cores).
+"""`make demo`: the shipped policy maps AntTrap with Dijkstra and scores the plan (about 10 minutes on 2 cores).
 
 Writes to runs/demo/ (never over the committed results/). The full table: `make reproduce`.
 """
