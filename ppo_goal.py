@@ -26,6 +26,7 @@ import tyro
 from tqdm import tqdm
 
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
+from envs.errors import interrupts_deferred
 from envs.progress import progress_bar
 from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
 from envs.validation import check_args, refuse_overwrite
@@ -150,6 +151,13 @@ def compute_gae(rewards, values, next_value, terminated, dones, gamma, lam):
         last = delta + gamma * lam * (1.0 - dones[t]) * last
         adv[t] = last
     return adv, adv + values
+
+
+def env_parts(num_envs: int) -> list[slice]:
+    """The envs' two halves, stepped in turn so that the policy acts for one while the other's physics
+    runs (one part for a single env)."""
+    half = num_envs // 2
+    return [slice(0, half), slice(half, num_envs)] if half else [slice(0, num_envs)]
 
 
 class RewardNormalizer:
@@ -323,6 +331,39 @@ def main() -> None:
     ep_walls = np.zeros(args.num_envs, dtype=int)    # steps touching a wall (seen when --reward.wall-contact is set)
     recent = {"return": [], "length": [], "goals": [], "walls": []}
     last_eval = {}
+    parts = env_parts(args.num_envs)
+    pending = [None] * len(parts)     # each part's step in flight (a Future)
+    step_reward, step_term, step_trunc = np.zeros(args.num_envs), np.zeros(args.num_envs, dtype=bool), \
+        np.zeros(args.num_envs, dtype=bool)
+    step_goals, step_walls = np.zeros(args.num_envs, dtype=int), np.zeros(args.num_envs, dtype=int)
+
+    def receive(part: int, rows: slice) -> None:
+        """Take a part's step results once its physics has run."""
+        with interrupts_deferred():
+            obs_np, reward, term, trunc, info = pending[part].result()
+        pending[part] = None
+        next_obs[rows] = torch.as_tensor(obs_np)
+        step_reward[rows], step_term[rows], step_trunc[rows] = reward, term, trunc
+        step_goals[rows], step_walls[rows] = info["goal_reached"], info["wall_contact"]
+        next_autoreset[rows] = term | trunc
+
+    def record(step: int, global_step: int) -> None:
+        """Store step `step` of the rollout once all its parts arrived: normalised rewards, episodes."""
+        rewards[step] = torch.as_tensor(reward_norm(step_reward, step_term.astype(float)), dtype=torch.float32)
+        terminateds[step] = torch.as_tensor(step_term, dtype=torch.float32)
+        dones[step] = torch.as_tensor(step_term | step_trunc, dtype=torch.float32)
+        live = valid[step].numpy()
+        ep_return[live] += step_reward[live]
+        ep_len[live] += 1
+        ep_goals[live] += step_goals[live]
+        ep_walls[live] += step_walls[live]
+        for i in np.flatnonzero(step_term | step_trunc):
+            recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
+            recent["goals"].append(ep_goals[i]); recent["walls"].append(ep_walls[i] / max(ep_len[i], 1))
+            log.log("train/episode", {"global_step": global_step, "episodic_return": float(ep_return[i]),
+                                      "episodic_length": int(ep_len[i]), "goals_reached": int(ep_goals[i]),
+                                      "fell": bool(step_term[i]), "wall_contact_steps": int(ep_walls[i])})
+            ep_return[i], ep_len[i], ep_goals[i], ep_walls[i] = 0.0, 0, 0, 0
     done_iteration, done_step = start_iteration - 1, global_step
 
     bar = progress_bar(total=num_iterations * batch_size, initial=global_step, unit="step", unit_scale=True,
@@ -333,32 +374,27 @@ def main() -> None:
             if args.anneal_lr:
                 optimizer.param_groups[0]["lr"] = (1.0 - (iteration - 1.0) / num_iterations) * args.learning_rate
 
+            # The two halves of the envs take turns: while one half's physics runs on the env's
+            # worker thread, the policy acts for the other, and the step's bookkeeping is done
+            # while the next step's physics runs. Every number is that of stepping all envs at once
+            # (tests/test_ppo.py): the reward normaliser still sees a whole step's rewards together.
             for step in range(args.num_steps):
                 global_step += args.num_envs
-                obs[step] = next_obs
-                valid[step] = torch.as_tensor(~next_autoreset)
-                with torch.no_grad():
-                    action, logprob, _, value = agent.get_action_and_value(next_obs)
-                    values[step] = value.flatten()
-                actions[step], logprobs[step] = action, logprob
-                next_obs_np, reward, term, trunc, info = envs.step(action.numpy())
-                rewards[step] = torch.as_tensor(reward_norm(reward, term.astype(float)), dtype=torch.float32)
-                terminateds[step] = torch.as_tensor(term, dtype=torch.float32)
-                dones[step] = torch.as_tensor(term | trunc, dtype=torch.float32)
-                next_obs = torch.as_tensor(next_obs_np)
-                live = ~next_autoreset
-                ep_return[live] += reward[live]
-                ep_len[live] += 1
-                ep_goals[live] += info["goal_reached"][live]
-                ep_walls[live] += info["wall_contact"][live]
-                for i in np.flatnonzero(term | trunc):
-                    recent["return"].append(ep_return[i]); recent["length"].append(ep_len[i])
-                    recent["goals"].append(ep_goals[i]); recent["walls"].append(ep_walls[i] / max(ep_len[i], 1))
-                    log.log("train/episode", {"global_step": global_step, "episodic_return": float(ep_return[i]),
-                                              "episodic_length": int(ep_len[i]), "goals_reached": int(ep_goals[i]),
-                                              "fell": bool(term[i]), "wall_contact_steps": int(ep_walls[i])})
-                    ep_return[i], ep_len[i], ep_goals[i], ep_walls[i] = 0.0, 0, 0, 0
-                next_autoreset = term | trunc
+                for part, rows in enumerate(parts):
+                    if pending[part] is not None:
+                        receive(part, rows)
+                    obs[step, rows] = next_obs[rows]
+                    valid[step, rows] = torch.as_tensor(~next_autoreset[rows])
+                    with torch.no_grad():
+                        action, logprob, _, value = agent.get_action_and_value(next_obs[rows])
+                        values[step, rows] = value.flatten()
+                    actions[step, rows], logprobs[step, rows] = action, logprob
+                    pending[part] = envs.step_async(action.numpy(), np.arange(rows.start, rows.stop))
+                if step > 0:
+                    record(step - 1, global_step - args.num_envs)
+            for part, rows in enumerate(parts):
+                receive(part, rows)
+            record(args.num_steps - 1, global_step)
             t_collect = time.time() - t0
 
             with torch.no_grad():

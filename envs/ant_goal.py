@@ -485,10 +485,14 @@ class AntGoalVectorEnv(VectorEnv):
         env's numbers are those of `step`, whatever the parts.
         """
         idx = np.asarray(env_idx, dtype=np.int64)
-        actions = check_action(actions, (len(idx), ACT_DIM))
+        return self.submit(self._step, check_action(actions, (len(idx), ACT_DIM)), idx)
+
+    def submit(self, fn, *args) -> Future:
+        """Run `fn(*args)` on the env's worker thread, after the calls submitted before it (the
+        thread of `step_async`; wrappers that step parts of the envs run their own steps on it)."""
         if self._worker is None:
             self._worker = ThreadPoolExecutor(1, thread_name_prefix="AntGoalVectorEnv")
-        return self._worker.submit(self._step, actions, idx)
+        return self._worker.submit(fn, *args)
 
     def _step(self, actions: np.ndarray, envs: np.ndarray):
         """Step envs `envs` (sorted index array) with `actions` (n, 8): NEXT_STEP autoreset for those

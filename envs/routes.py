@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import heapq
 from collections import deque
+from concurrent.futures import Future
 
 import numpy as np
 
+from envs.ant_goal import ACT_DIM, check_action
 from envs.errors import UserError
 from envs.ground_truth import cell_graph
 
@@ -227,10 +229,9 @@ class RouteGoals:
             if len(self.corner_tolerances) > 1:       # one tolerance draws nothing: its routes stay as they were
                 self.tolerance[e] = self.corner_tolerances[self.rng.integers(len(self.corner_tolerances))]
 
-    def _hand_on_goals(self) -> None:
-        envs, xy = np.arange(self.num_envs), self.sims.xy()
-        self.wp_i, goal_i = follow_route(self.wps, self.wp_i, self.last, xy, self.pass_radius, self.lookahead,
-                                         self.tolerance)
+    def _hand_on_goals(self, envs: np.ndarray) -> None:
+        self.wp_i[envs], goal_i = follow_route(self.wps[envs], self.wp_i[envs], self.last[envs], self.sims.xy(envs),
+                                               self.pass_radius, self.lookahead, self.tolerance[envs])
         self.sims.set_goal(self.wps[envs, goal_i], envs)
 
     def reset(self, *, seed=None, options=None):
@@ -238,22 +239,33 @@ class RouteGoals:
         if seed is not None:
             self.rng = np.random.default_rng(seed)
         self._start_routes(np.arange(self.num_envs))
-        self._hand_on_goals()
+        self._hand_on_goals(np.arange(self.num_envs))
         return self.sims.observe(), {**info, "goal": self.sims.goals.copy()}
 
     def step(self, actions):
-        obs, reward, terminated, truncated, info = self.vec.step(actions)
-        envs, xy = np.arange(self.num_envs), self.sims.xy()
-        arrived = ((self.hold_left < 0) & (self.wp_i == self.last) & ~info["autoreset"]
-                   & (np.linalg.norm(xy - self.wps[envs, self.last], axis=1) < self.sims.success_radius))
+        return self._step(check_action(actions, (self.num_envs, ACT_DIM)), np.arange(self.num_envs))
+
+    def step_async(self, actions, env_idx) -> Future:
+        """`AntGoalVectorEnv.step_async` with the routes: step envs `env_idx` on the env's worker."""
+        idx = np.asarray(env_idx, dtype=np.int64)
+        return self.vec.submit(self._step, check_action(actions, (len(idx), ACT_DIM)), idx)
+
+    def _step(self, actions: np.ndarray, envs: np.ndarray):
+        """Step envs `envs` (sorted indices), then move their routes on; returns what `step` does for them."""
+        obs, reward, terminated, truncated, info = self.vec._step(actions, envs)
+        xy, hold = self.sims.xy(envs), self.hold_left[envs]
+        last = self.last[envs]
+        arrived = ((hold < 0) & (self.wp_i[envs] == last) & ~info["autoreset"]
+                   & (np.linalg.norm(xy - self.wps[envs, last], axis=1) < self.sims.success_radius))
         info["goal_reached"] = arrived
-        self.hold_left[arrived] = self.hold_steps
-        ended = self.hold_left == 0
-        self.hold_left[self.hold_left > 0] -= 1
-        self._start_routes(np.flatnonzero(ended | info["autoreset"]))
-        self._hand_on_goals()
+        hold[arrived] = self.hold_steps
+        ended = hold == 0
+        hold[hold > 0] -= 1
+        self.hold_left[envs] = hold
+        self._start_routes(envs[ended | info["autoreset"]])
+        self._hand_on_goals(envs)
         live = np.flatnonzero(~(terminated | truncated))   # the others reset on the next step anyway
-        obs[live] = self.sims.observe(live)
+        obs[live] = self.sims.observe(envs[live])
         return obs, reward, terminated, truncated, info
 
     def close(self) -> None:

@@ -204,6 +204,25 @@ def test_same_seed_same_first_update(tmp_path, monkeypatch):
     assert not torch.equal(weights["a"]["obs_mean"], weights["c"]["obs_mean"])   # other reset noise
 
 
+@pytest.mark.parametrize("route_goals", [False, True])
+def test_stepping_the_envs_in_two_halves_trains_as_stepping_them_at_once(tmp_path, monkeypatch, route_goals):
+    """The halves' turns (policy for one half while the other's physics runs) change no number: the
+    same weights, observation statistics and log as with all envs in one part, through episode ends."""
+    runs, halves = {}, ppo_goal.env_parts
+    assert len(halves(8)) == 2
+    for name, parts in (("halves", halves), ("whole", lambda n: [slice(0, n)])):
+        monkeypatch.setattr(ppo_goal, "env_parts", parts)
+        train(monkeypatch, tmp_path, "--run-name", name, "--total-timesteps", "512", "--episode-length", "20",
+              *(["--env", "ant_maze", "--route-goals"] if route_goals else []))
+        runs[name] = load_file(tmp_path / name / "policy.safetensors")
+        episodes = [m for t, m in mcap_messages(tmp_path / name / "metrics.mcap") if t == "train/episode"]
+        runs[name + "_episodes"] = episodes
+    assert runs["whole_episodes"]
+    for k in runs["whole"]:
+        assert torch.equal(runs["halves"][k], runs["whole"][k]), k
+    assert runs["halves_episodes"] == runs["whole_episodes"]
+
+
 # --- refused checkpoints --------------------------------------------------------------------------------
 class _RunsCode:
     """Unpickling this runs `exec`, which would create the marker file."""
@@ -589,7 +608,7 @@ def test_each_training_route_draws_its_corner_tolerance_and_one_tolerance_draws_
     legs = np.array([[0.0, 0.0], [1.0, 0.3]] + [[1.8, 0.0]] * (two.wps.shape[1] - 2))
     two.wps[:2] = xy[:, None, :] + legs
     two.last[:2], two.wp_i[:2], two.tolerance[:2] = 2, 0, [0.25, 0.4]
-    two._hand_on_goals()
+    two._hand_on_goals(np.arange(two.num_envs))
     np.testing.assert_allclose(two.sims.goals[:2], xy + [[1.0, 0.3], [1.8, 0.0]])
 
 
@@ -659,17 +678,17 @@ def test_route_goals_run_trains(tmp_path, monkeypatch):
     Planted bug it catches: --route-goals ignored (the env's own goals, no routes walked)."""
     from envs.routes import RouteGoals
     seen = []
-    step = RouteGoals.step
+    step = RouteGoals._step
 
-    def spy(self, actions):
-        out = step(self, actions)
+    def spy(self, actions, envs):
+        out = step(self, actions, envs)
         seen.append((self.wps.copy(), self.last.copy(), self.sims.goals.copy()))
         return out
 
-    monkeypatch.setattr(RouteGoals, "step", spy)
+    monkeypatch.setattr(RouteGoals, "_step", spy)
     train(monkeypatch, tmp_path, "--run-name", "routes", "--env", "ant_walls", "--random-starts",
           "--route-goals", "--route-cells", "6", "--total-timesteps", "256")
-    assert len(seen) == 256 // 8                    # every step of the run went through the routes
+    assert len(seen) == 2 * 256 // 8                # every step of each half of the envs went through the routes
     for wps, last, goals in seen:
         assert np.isclose(wps, goals[:, None]).all(axis=-1).any(axis=1).all()
         assert (last <= 6).all()
