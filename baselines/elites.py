@@ -9,21 +9,24 @@
 - `evaluate_policies`: one episode per policy in `AntGoalSims` lanes (fitness = sum of the task reward,
   descriptor = final torso xy clipped to the bounds), optionally returning the transitions.
 - `QDRun`: the run folder of a baseline (archive, iteration count, MCAP log, checkpoint, resume).
+- `parse_qd_args`: a baseline's command line; with --resume, the run's stored arguments are the defaults.
 - `save_archive` / `load_archive`: the archive as safetensors (weights only, no pickle).
 """
 from __future__ import annotations
 
 import itertools
 import json
+import sys
 import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+import tyro
 from safetensors import SafetensorError, safe_open
 from safetensors.torch import save_file
 
@@ -326,6 +329,38 @@ class QDArgs:
     """iterations between checkpoints (archive + trainer state)"""
 
 
+def run_folder(method: str, args: QDArgs, layout: Layout) -> Path:
+    """runs_dir/run_name, by default runs_dir/<method>_<layout>_<seed>."""
+    tag = method.lower().replace("-", "_").replace(" ", "_")
+    return Path(args.runs_dir) / (args.run_name or f"{tag}_{layout.name}_{args.seed}")
+
+
+def parse_qd_args(cls: type, method: str, description: str):
+    """A baseline's command line; with --resume, the run's own arguments (its args.json) are the
+    defaults, so a resumed run keeps the settings it was started with (a run started before a default
+    changed keeps the old value) and a flag given now overrides. Stored options this version no longer
+    has are left out with a one-line warning."""
+    args = tyro.cli(cls, description=description)
+    stored_path = run_folder(method, args, load_layout(args.env)) / "args.json"
+    if not (args.resume and stored_path.is_file()):
+        return args
+    try:
+        stored = json.loads(stored_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"--resume: {stored_path} is not a JSON file of arguments ({e})") from None
+    if not isinstance(stored, dict):
+        raise UserError(f"--resume: {stored_path} is not a JSON object of arguments")
+    defaults, names = cls(), {f.name for f in fields(cls)}
+    gone = sorted(k for k in stored if k not in names)
+    if gone:
+        flags = ", ".join("--" + k.replace("_", "-") for k in gone)
+        print(f"warning: {stored_path} names options that no longer exist, ignored: {flags}", file=sys.stderr)
+    kept = {k: tuple(v) if isinstance(getattr(defaults, k), tuple) and isinstance(v, list) else v   # JSON lists
+            for k, v in stored.items() if k in names}
+    kept.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir)
+    return tyro.cli(cls, description=description, default=replace(defaults, **kept))
+
+
 class QDRun:
     """The run folder runs/<name>/ of a baseline: archive.safetensors (the elites, weights only),
     state.pt (iteration, env steps, RNG states, method extras; loaded with weights_only=True) and
@@ -338,8 +373,7 @@ class QDRun:
         check_args(args)
         self.method, self.args = method, args
         self.layout: Layout = load_layout(args.env)
-        tag = method.lower().replace("-", "_").replace(" ", "_")
-        self.dir = Path(args.runs_dir) / (args.run_name or f"{tag}_{self.layout.name}_{args.seed}")
+        self.dir = run_folder(method, args, self.layout)
         self.archive_path, self.state_path = self.dir / "archive.safetensors", self.dir / "state.pt"
         refuse_overwrite({"--env": args.env}, {"the run's archive": self.archive_path, "its state": self.state_path,
                                                "its metrics log": self.dir / "metrics.mcap",

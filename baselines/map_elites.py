@@ -16,16 +16,14 @@ Writes runs/<run-name>/: archive.safetensors (elites, weights only), state.pt, m
 """
 from __future__ import annotations
 
-import tyro
-
-from baselines.elites import QDArgs, QDRun
+from baselines.elites import QDArgs, QDRun, parse_qd_args
 from envs import run_cli
 
 METHOD = "MAP-Elites"
 
 
 def main() -> None:
-    args = tyro.cli(QDArgs, description=__doc__.split("\n\n")[0])
+    args = parse_qd_args(QDArgs, METHOD, __doc__.split("\n\n")[0])
     run = QDRun(METHOD, args)
 
     def iterate() -> None:

@@ -324,7 +324,8 @@ def cli_modules() -> list[str]:
     files = [*ROOT.glob("*.py"), *(ROOT / "baselines").glob("*.py"), *(ROOT / "bench").glob("*.py"),
              *(ROOT / "envs").glob("*.py"), *(ROOT / "planner").glob("*.py")]
     return sorted(".".join(f.relative_to(ROOT).with_suffix("").parts) for f in files
-                  if "tyro.cli(" in f.read_text() and "@dataclass\nclass " in f.read_text())
+                  if ("tyro.cli(" in f.read_text() or "parse_qd_args(" in f.read_text())
+                  and "@dataclass\nclass " in f.read_text())
 
 
 def cli_arg_classes():
