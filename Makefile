@@ -31,10 +31,10 @@ report: $(STAMP)
 	$(BIN)/python report.py
 
 reproduce: $(STAMP)
-	$(BIN)/python dijkstra_planner.py --env ant_trap --recipe trap   # 3 starts x the ant's 8 symmetries x 2 corner tolerances, chosen by walks and a runoff, after a hazard round (planner/recipes.py)
-	$(BIN)/python dijkstra_planner.py --env ant_maze --recipe maze   # one frame; rows and columns rather than diagonals, turns priced, one hazard round (planner/recipes.py)
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json --episodes-out results/corrected_episodes_ant_trap.npz
-	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --num-evals 50 --recipe maze --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
+	$(BIN)/python dijkstra_planner.py --env ant_trap --recipe trap --out results/plan_ant_trap.json   # 3 starts x the ant's 8 symmetries x 2 corner tolerances, chosen by walks and a runoff, after a hazard round (planner/recipes.py)
+	$(BIN)/python dijkstra_planner.py --env ant_maze --recipe maze --out results/plan_ant_maze.json   # one frame; rows and columns rather than diagonals, turns priced, one hazard round (planner/recipes.py)
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json --out results/corrected_metrics.json --episodes-out results/corrected_episodes_ant_trap.npz
+	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --out results/corrected_metrics.json --num-evals 50 --recipe maze --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
 	$(BIN)/python report.py
 
 # the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)
@@ -43,8 +43,8 @@ baselines: $(STAMP)
 	$(BIN)/python baselines/pga_me.py --env ant_trap --total-env-steps 5000000
 	$(BIN)/python baselines/map_elites.py --env ant_maze --total-env-steps 5000000 --batch-size 64 --init-batch 128
 	$(BIN)/python baselines/pga_me.py --env ant_maze --total-env-steps 2500000 --batch-size 64 --num-pg 32 --init-batch 128
-	for r in map_elites_ant_trap_0 pga_me_ant_trap_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors; done
-	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3; done
+	for r in map_elites_ant_trap_0 pga_me_ant_trap_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --out results/corrected_metrics.json; done
+	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3 --out results/corrected_metrics.json; done
 
 # what each method spent on its archive (results/search_cost.*, from the committed results/baselines/), the new mazes
 # mapped by re-planning only (results/generalization.*, results/plan_<maze>.png; about 6 min on 2 cores) and the

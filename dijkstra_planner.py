@@ -53,7 +53,7 @@ class Args:
     env: str = "ant_trap"
     """layout name (ant_trap, ant_maze, ...) or a layout .json path"""
     out: str | None = None
-    """plan JSON; default results/plan_<env>.json (a PNG is written beside it)"""
+    """plan JSON; default runs/plan_<env>.json (a PNG is written beside it; the release's are in results/)"""
     recipe: Literal["default", "paper", "trap", "maze"] = "default"
     """named settings (planner/recipes.py); the flags below override them"""
     mode: Literal["async", "frontier", "exact"] = DEFAULT.mode
@@ -343,7 +343,7 @@ def main() -> None:
         raise UserError(f"--min-successes must be within 1..--trials ({args.trials}), got {args.min_successes}")
     agent, _ = load_policy(args.ckpt)
     success_radius = float(args.success_radius)
-    out = Path(args.out or f"results/plan_{layout.name}.json")
+    out = Path(args.out or f"runs/plan_{layout.name}.json")
     journal = Path(args.journal or f"runs/plan_{layout.name}.journal.jsonl")
     refuse_overwrite({"--ckpt": args.ckpt, "--env": args.env},
                      {"--out": out, "its drawing": out.with_suffix(".png"), "--journal": journal})

@@ -71,8 +71,8 @@ class Args:
     """environments (seeds) per cell"""
     aggregate: Literal["mean", "median"] = "mean"
     """how a cell's episodes are combined: mean (the paper's authors) or median (QDax)"""
-    out: str = "results/corrected_metrics.json"
-    """metrics JSON; rows are merged into an existing file. The .md table is written beside it"""
+    out: str = "runs/corrected_metrics.json"
+    """metrics JSON; rows are merged into an existing file, the .md table written beside it (the release's: results/)"""
     figures: str | None = None
     """folder for the heatmaps; default: the folder of --out"""
     recipe: Literal["default", "paper", "trap", "maze"] | None = None

@@ -47,7 +47,7 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
     item("Corrected QD metrics",
          "QD-score, coverage, best and descriptor error of the plan re-evaluated over N environments per cell,\n"
          "beside the paper's (Brax) numbers. Ours run on MuJoCo, so the rows compare methods, not simulators.",
-         "python eval_corrected.py --plan results/plan_<env>.json",
+         "python eval_corrected.py --plan results/plan_<env>.json --out results/corrected_metrics.json",
          [results / "corrected_metrics.json"],
          table.read_text().split("\n", 2)[-1].strip() if table.exists() else "")
     if table.exists():
@@ -55,12 +55,12 @@ def build_page(results: Path) -> tuple[str, list[Path]]:
     item("Corrected archives",
          "Objective of each filled cell of the corrected archive (left) and per-cell descriptor error in metres\n"
          "(right): where the ant ends up versus the cell it was sent to.",
-         "python eval_corrected.py --plan results/plan_<env>.json",
+         "python eval_corrected.py --plan results/plan_<env>.json --out results/corrected_metrics.json",
          [results / f"corrected_{k}_{e}.png" for e in ENVS for k in ("archive", "dem")])
     item("Plans",
          "Cells reached by Dijkstra's probes, coloured by shortest-path distance, with the shortest-path tree\n"
          "(white) over the walls (grey); the red star is the start.",
-         "python dijkstra_planner.py --ckpt results/policy.safetensors --env <env>",
+         "python dijkstra_planner.py --env <env> --recipe <trap|maze> --out results/plan_<env>.json",
          [results / f"plan_{e}.png" for e in ENVS])
     gr = results / "goal_reaching.json"
     body = ""
