@@ -1,7 +1,7 @@
 """What the MAP-Elites-family baselines share: their policies, their rollouts and their archive on disk.
 
-- `MLPPolicies`: P small deterministic MLPs (128-128 tanh, as in DCG-ME's configs) stored as flat
-  parameter vectors (P, D) and run with one batched matrix product per layer for all P at once.
+- `MLPPolicies`: P small deterministic MLPs (128-128, tanh or ReLU hidden layers, tanh output) stored
+  as flat parameter vectors (P, D) and run with one batched matrix product per layer for all P at once.
 - `policy_observation`: QDax's observation for these tasks, without contact forces: the torso xy
   normalised to [-1, 1] by the archive bounds (2), then qpos[2:] (13) and qvel (14): 29-d. The
   installed QDax also appends 6 x bodies contact forces; we leave them out, as the goal-conditioned
@@ -23,6 +23,7 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -42,14 +43,21 @@ ARCHIVE_FORMAT = "qd-archive-v1"
 POLICY_OBS_DIM = 29
 
 
+ACTIVATIONS = {"tanh": torch.tanh, "relu": torch.relu}
+
+
 class MLPPolicies:
-    """Layout of a flat parameter vector for an MLP obs_dim -> hidden... -> act_dim (tanh everywhere).
+    """Layout of a flat parameter vector for an MLP obs_dim -> hidden... -> act_dim: `activation`
+    (tanh, or ReLU as in QDax's MLP) after each hidden layer, tanh after the last.
 
     A vector holds, layer by layer, the weight (in, out) row-major and then the bias (out,).
     """
 
-    def __init__(self, obs_dim: int = POLICY_OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (128, 128)):
-        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+    def __init__(self, obs_dim: int = POLICY_OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (128, 128),
+                 activation: str = "tanh"):
+        if activation not in ACTIVATIONS:
+            raise UserError(f"activation must be one of {', '.join(ACTIVATIONS)}, got {activation!r}")
+        self.obs_dim, self.act_dim, self.hidden, self.activation = obs_dim, act_dim, tuple(hidden), activation
         sizes = [obs_dim, *self.hidden, act_dim]
         self.layers = list(zip(sizes[:-1], sizes[1:]))
         self.dim = sum(i * o + o for i, o in self.layers)
@@ -69,11 +77,11 @@ class MLPPolicies:
 
         Differentiable in `params` (PGA-ME's policy-gradient variation trains P policies at once).
         """
-        h, off = obs, 0
-        for i, o in self.layers:
+        h, off, hidden_act = obs, 0, ACTIVATIONS[self.activation]
+        for k, (i, o) in enumerate(self.layers):
             w = params[:, off:off + i * o].reshape(-1, i, o)
             b = params[:, off + i * o:off + i * o + o]
-            h = torch.tanh(torch.baddbmm(b[:, None, :], h, w))
+            h = (torch.tanh if k == len(self.layers) - 1 else hidden_act)(torch.baddbmm(b[:, None, :], h, w))
             off += i * o + o
         return h
 
@@ -253,6 +261,8 @@ def check_archive(tensors: dict, meta: dict, where: str) -> None:
     if meta.get("obs_dim") != POLICY_OBS_DIM or meta.get("act_dim") != ACT_DIM:
         raise UserError(f"{where}: metadata 'obs_dim' and 'act_dim' must be {POLICY_OBS_DIM} and {ACT_DIM}, "
                         f"got {meta.get('obs_dim')!r} and {meta.get('act_dim')!r}")
+    if meta.get("activation", "tanh") not in ACTIVATIONS:
+        raise UserError(f"{where}: metadata 'activation' must be one of {', '.join(ACTIVATIONS)}, got {meta.get('activation')!r}")
     hidden = meta.get("hidden")
     if not (isinstance(hidden, list) and hidden and all(COUNT.accepts(h) and h <= 65_536 for h in hidden)):
         raise UserError(f"{where}: metadata 'hidden' must be a list of layer sizes (whole numbers 1..65,536), got {hidden!r}")
@@ -278,7 +288,7 @@ def check_archive(tensors: dict, meta: dict, where: str) -> None:
 
 
 def archive_policies(meta: dict) -> MLPPolicies:
-    return MLPPolicies(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]))
+    return MLPPolicies(meta["obs_dim"], meta["act_dim"], tuple(meta["hidden"]), meta.get("activation", "tanh"))
 
 
 class EliteController:
@@ -295,7 +305,8 @@ class EliteController:
 
     def journal_key(self) -> list:
         """What decides the actions: the network's shape and every elite's parameters."""
-        return [self.policies.obs_dim, self.policies.act_dim, self.policies.hidden, self.solutions]
+        key = [self.policies.obs_dim, self.policies.act_dim, self.policies.hidden, self.solutions]
+        return key if self.policies.activation == "tanh" else [*key, self.policies.activation]
 
 
 # --- a run: archive, checkpoint, resume, log -------------------------------------------------------
@@ -318,6 +329,8 @@ class QDArgs:
     iso_sigma: float = 0.005
     line_sigma: float = 0.05
     hidden: tuple[int, ...] = (128, 128)
+    activation: Literal["tanh", "relu"] = "tanh"
+    """the policies' hidden-layer activation (their output is tanh)"""
     init_batch: int = 256
     """random policies evaluated first"""
     slots: int = 128
@@ -384,7 +397,7 @@ class QDRun:
             raise UserError(f"{self.dir} already holds a run: pass --resume to continue it or choose another --run-name")
         torch.set_num_threads(args.torch_threads)
         torch.manual_seed(args.seed)
-        self.policies = MLPPolicies(hidden=args.hidden)
+        self.policies = MLPPolicies(hidden=args.hidden, activation=args.activation)
         L = self.layout
         self.offset = L.reward_offset * L.episode_length
         self.archive = GridArchive(solution_dim=self.policies.dim, dims=list(L.resolution),
@@ -409,8 +422,10 @@ class QDRun:
 
     def _load(self) -> None:
         tensors, meta = load_archive(self.archive_path)
-        if meta["layout"] != json.loads(json.dumps(self.layout.to_dict())) or meta["hidden"] != list(self.args.hidden):
-            raise UserError(f"--resume: {self.dir} was run on another layout or network; resume with the same --env and --hidden")
+        if (meta["layout"] != json.loads(json.dumps(self.layout.to_dict())) or meta["hidden"] != list(self.args.hidden)
+                or meta.get("activation", "tanh") != self.args.activation):
+            raise UserError(f"--resume: {self.dir} was run on another layout or network; resume with the same --env, "
+                            "--hidden and --activation")
         if len(tensors["solutions"]):
             self.archive.add(tensors["solutions"], tensors["objectives"], tensors["measures"])
         self.state = torch.load(self.state_path, weights_only=True)
@@ -426,9 +441,10 @@ class QDRun:
     def done(self) -> bool:
         return self.env_steps >= self.args.total_env_steps
 
-    def evaluate(self, params: np.ndarray, transitions: bool = False) -> dict:
-        """Evaluate offspring (n, D), one episode each; adds their env steps to the budget."""
-        res = evaluate_policies(self.lanes, self.policies, params, self.rng.integers(2**31, size=len(params)),
+    def evaluate(self, params: np.ndarray, transitions: bool = False, policies=None) -> dict:
+        """Evaluate offspring (n, D), one episode each; adds their env steps to the budget. `policies`:
+        what runs them, if not the archive's MLPs (anything with MLPPolicies' `act`)."""
+        res = evaluate_policies(self.lanes, policies or self.policies, params, self.rng.integers(2**31, size=len(params)),
                                 transitions)
         self.env_steps += res["env_steps"]
         self.bar.update(res["env_steps"])
@@ -454,6 +470,7 @@ class QDRun:
     def meta(self) -> dict:
         return {"method": self.method, "env": self.layout.name, "layout": self.layout.to_dict(),
                 "obs_dim": self.policies.obs_dim, "act_dim": self.policies.act_dim, "hidden": list(self.policies.hidden),
+                "activation": self.policies.activation,
                 "observation": "xy scaled to [-1, 1] by the bounds, qpos[2:], qvel (29-d)",
                 "iteration": self.iteration, "env_steps": self.env_steps, "wall_time_s": time.time() - self._t0,
                 "args": json.loads(json.dumps(asdict(self.args), default=str))}
