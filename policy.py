@@ -30,8 +30,32 @@ OBS_CLIP = 10.0
 PREVIEW_DIM = 2
 
 
+# The frame the policy sees its observation in (a named observation version; a checkpoint without one is
+# "world"): "world" is the env's observation as it comes; "heading" turns the goal vector, the torso's
+# quaternion and its linear velocity by minus the torso's yaw, so that the policy computes the same
+# action whichever way the ant faces (the angular and joint velocities are in body coordinates already).
+OBS_FRAMES = ("world", "heading")
+GOAL, QUAT, LINVEL = slice(0, 2), slice(3, 7), slice(15, 17)   # columns of the env's observation
+
+
 class CheckpointError(UserError):
     pass
+
+
+def heading_frame(obs: torch.Tensor) -> torch.Tensor:
+    """The observation (B, 29) in the torso's heading frame: the goal vector (m) and planar velocity
+    (m/s) rotated by -yaw, and the quaternion (w, x, y, z) with its yaw removed (q_yaw^-1 q), its
+    roll and pitch kept; the other columns unchanged. Columns past the env's 29 are left as they are."""
+    w, x, y, z = obs[..., 3], obs[..., 4], obs[..., 5], obs[..., 6]
+    yaw = torch.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    ch, sh = torch.cos(0.5 * yaw), torch.sin(0.5 * yaw)
+    out = obs.clone()
+    for cols in (GOAL, LINVEL):
+        u, v = obs[..., cols.start], obs[..., cols.start + 1]
+        out[..., cols.start], out[..., cols.start + 1] = c * u + s * v, -s * u + c * v
+    out[..., QUAT] = torch.stack([ch * w + sh * z, ch * x + sh * y, ch * y - sh * x, ch * z - sh * w], dim=-1)
+    return out
 
 
 def layer_init(layer: nn.Linear, std: float = np.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
@@ -51,17 +75,21 @@ def mlp(sizes: list[int], out_std: float) -> nn.Sequential:
 class Agent(nn.Module):
     """Separate actor and critic MLPs (Tanh, orthogonal init), state-independent log-std.
 
-    Observations (B, obs_dim) are normalised inside the module with running statistics
-    (`obs_mean`, `obs_var`, clipped to +-10) that are buffers, so they are saved with the weights.
+    Observations (B, obs_dim) are turned into `obs_frame` (`OBS_FRAMES`) and normalised inside the
+    module with running statistics (`obs_mean`, `obs_var`, clipped to +-10) that are buffers, so they
+    are saved with the weights.
 
     With obs_dim = OBS_DIM + PREVIEW_DIM (`preview`) the last two inputs are the route's next point
     after the goal (`envs.routes.preview_points`); given the env's OBS_DIM columns alone, the goal is
     taken as the route's end (preview = goal), which is what a single goal is.
     """
 
-    def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (64, 64)):
+    def __init__(self, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM, hidden: tuple[int, ...] = (64, 64),
+                 obs_frame: str = "world"):
         super().__init__()
-        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        if obs_frame not in OBS_FRAMES:
+            raise UserError(f"unknown observation frame '{obs_frame}'; known: {', '.join(OBS_FRAMES)}")
+        self.obs_dim, self.act_dim, self.hidden, self.obs_frame = obs_dim, act_dim, tuple(hidden), obs_frame
         self.critic = mlp([obs_dim, *hidden, 1], out_std=1.0)
         self.actor_mean = mlp([obs_dim, *hidden, act_dim], out_std=0.01)
         self.actor_logstd = nn.Parameter(torch.zeros(1, act_dim))
@@ -73,10 +101,15 @@ class Agent(nn.Module):
     def preview(self) -> bool:
         return self.obs_dim == OBS_DIM + PREVIEW_DIM
 
+    def in_frame(self, obs: torch.Tensor) -> torch.Tensor:
+        """The env's observations (B, obs_dim) as the network sees them, before normalising (float64)."""
+        obs = obs.to(torch.float64)
+        return heading_frame(obs) if self.obs_frame == "heading" else obs
+
     @torch.no_grad()
     def update_obs_stats(self, obs: torch.Tensor) -> None:
         """Parallel-variance update of the running mean/var with a batch (B, obs_dim)."""
-        obs = obs.to(torch.float64)
+        obs = self.in_frame(obs)
         b_mean, b_var, b_count = obs.mean(0), obs.var(0, unbiased=False), obs.shape[0]
         delta, tot = b_mean - self.obs_mean, self.obs_count + b_count
         m2 = self.obs_var * self.obs_count + b_var * b_count + delta ** 2 * self.obs_count * b_count / tot
@@ -87,7 +120,7 @@ class Agent(nn.Module):
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         if self.preview and obs.shape[-1] == OBS_DIM:
             obs = torch.cat([obs, obs[..., :PREVIEW_DIM]], dim=-1)
-        x = (obs.to(torch.float64) - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
+        x = (self.in_frame(obs) - self.obs_mean) / torch.sqrt(self.obs_var + 1e-8)
         return x.clamp(-OBS_CLIP, OBS_CLIP).to(torch.float32)
 
     def get_value(self, obs: torch.Tensor) -> torch.Tensor:
@@ -135,7 +168,7 @@ def widen(source: Agent, hidden: tuple[int, ...], seed: int = 0, preview: bool |
         raise UserError(f"cannot widen hidden sizes {source.hidden} to {hidden}: give as many layers, each at least "
                         "as wide")
     torch.manual_seed(seed)
-    wide = Agent(OBS_DIM + PREVIEW_DIM if preview else source.obs_dim, source.act_dim, hidden)
+    wide = Agent(OBS_DIM + PREVIEW_DIM if preview else source.obs_dim, source.act_dim, hidden, source.obs_frame)
     for name in ("critic", "actor_mean"):
         old_layers = [m for m in getattr(source, name) if isinstance(m, nn.Linear)]
         new_layers = [m for m in getattr(wide, name) if isinstance(m, nn.Linear)]
@@ -180,13 +213,15 @@ def average(agents: list[Agent], weights: list[float] | None = None) -> Agent:
     weights = soup_weights(len(agents), weights)
     first = agents[0]
     for i, agent in enumerate(agents[1:], 1):
-        if (agent.obs_dim, agent.act_dim, tuple(agent.hidden)) != (first.obs_dim, first.act_dim, tuple(first.hidden)):
-            raise UserError(f"policy {i} has {agent.obs_dim} inputs and hidden sizes {list(agent.hidden)}, policy 0 "
-                            f"{first.obs_dim} and {list(first.hidden)}: only policies of one architecture average")
+        if (agent.obs_dim, agent.act_dim, tuple(agent.hidden), agent.obs_frame) != \
+                (first.obs_dim, first.act_dim, tuple(first.hidden), first.obs_frame):
+            raise UserError(f"policy {i} has {agent.obs_dim} inputs in the {agent.obs_frame} frame and hidden sizes "
+                            f"{list(agent.hidden)}, policy 0 {first.obs_dim} in the {first.obs_frame} frame and "
+                            f"{list(first.hidden)}: only policies of one architecture average")
     states = [a.state_dict() for a in agents]
     mixed = {k: sum(w * s[k].double() for w, s in zip(weights, states)).to(states[0][k].dtype)
              for k in states[0]}
-    soup = Agent(first.obs_dim, first.act_dim, tuple(first.hidden))
+    soup = Agent(first.obs_dim, first.act_dim, tuple(first.hidden), first.obs_frame)
     soup.load_state_dict(mixed)
     return soup.eval()
 
@@ -210,7 +245,7 @@ def atomic_write(path: Path, write) -> None:
 def save_policy(path: str | Path, agent: Agent, meta: dict) -> None:
     """Write weights + normaliser (safetensors) with `meta` (JSON-serialisable) atomically."""
     meta = {"format": CHECKPOINT_FORMAT, "obs_dim": agent.obs_dim, "act_dim": agent.act_dim,
-            "hidden": list(agent.hidden), **meta}
+            "hidden": list(agent.hidden), "obs_frame": agent.obs_frame, **meta}
     tensors = {k: v.detach().contiguous().clone() for k, v in agent.state_dict().items()}
     atomic_write(Path(path), lambda tmp: save_file(tensors, tmp, metadata={"gcrl": json.dumps(meta)}))
 
@@ -266,7 +301,11 @@ def load_policy(path: str | Path) -> tuple[Agent, dict]:
             and all(isinstance(h, int) and not isinstance(h, bool) and 1 <= h <= 65_536 for h in hidden)):
         raise CheckpointError(f"checkpoint '{path}': metadata 'hidden' must be a list of layer sizes "
                               f"(whole numbers 1..65,536), got {hidden!r}")
-    agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(hidden))
+    obs_frame = meta.get("obs_frame", "world")
+    if obs_frame not in OBS_FRAMES:
+        raise CheckpointError(f"checkpoint '{path}': metadata 'obs_frame' must be one of {', '.join(OBS_FRAMES)}, "
+                              f"got {obs_frame!r}")
+    agent = Agent(meta["obs_dim"], meta["act_dim"], tuple(hidden), obs_frame)
     try:
         agent.load_state_dict(tensors)
     except RuntimeError as e:

@@ -18,6 +18,7 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -89,6 +90,8 @@ class Args:
     """stop an update's epochs early beyond this approximate KL; default: never"""
     hidden: tuple[int, ...] = (64, 64)
     """hidden layer sizes of both MLPs; with --init-from, wider sizes widen the source (policy.widen)"""
+    obs_frame: Literal["world", "heading"] = "world"
+    """the policy's observation frame: world axes, or the torso's heading (policy.heading_frame)"""
 
     # Task
     goal_radius: float = 3.0
@@ -268,7 +271,7 @@ def main() -> None:
                           corner_tolerances=args.route_corner_tolerances,
                           off_axis_cost=args.route_off_axis_cost, turn_cost=args.route_turn_cost,
                           charged_fraction=args.route_charged_fraction)
-    agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden)
+    agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden, obs_frame=args.obs_frame)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
     reward_norm = RewardNormalizer(args.num_envs, args.gamma)
     global_step, start_iteration, next_eval = 0, 1, 0
@@ -276,6 +279,9 @@ def main() -> None:
         source, _ = load_policy(args.init_from)
         if source.preview:
             raise UserError(f"--init-from {args.init_from} takes the route preview, which training no longer offers")
+        if source.obs_frame != args.obs_frame:
+            raise UserError(f"--init-from {args.init_from} sees its observation in the {source.obs_frame} frame; "
+                            f"pass --obs-frame {source.obs_frame}")
         try:    # a wider --hidden than the source's widens it without changing what it computes
             agent.load_state_dict(widen(source, agent.hidden, seed=args.seed, preview=agent.preview).state_dict())
         except UserError as e:
