@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench report reproduce baselines analysis install clean
+.PHONY: demo test bench report reproduce baselines analysis policy install clean
 
 $(STAMP): requirements.txt pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -26,6 +26,11 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(VENV)
+
+# the policy's training recipe from scratch (policy_recipe.py: 100M env steps in two stages); stopped, the
+# same command resumes where it stopped; the result is runs/policy_walls/policy.safetensors
+policy: $(STAMP)
+	$(BIN)/python policy_recipe.py
 
 report: $(STAMP)
 	$(BIN)/python report.py
