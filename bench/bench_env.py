@@ -11,8 +11,8 @@
 Every measurement resets an ant whose torso leaves the layout's healthy z range, as the envs do.
 Measurements run round-robin `--repeats` times and report the median, so that a change in the
 machine's load hits all of them alike. Prints a markdown table with each row's ratio to (b) at the
-same batch, to (a) and to (d), and the CPU time per env step (all threads), which depends little on
-other load; writes bench/results/bench_env.json. Targets: (c) >= 0.95 of (b) at batches 256 and 1024,
+same batch (the median of the ratios paired within each round), to (a) and to (d), and the CPU time per
+env step (all threads), which depends little on other load, also as a ratio to (b)'s; writes bench/results/bench_env.json. Targets: (c) >= 0.95 of (b) at batches 256 and 1024,
 and CPU per env step of (c) within 1.1x of (a).
 
     python bench/bench_env.py [--layouts ant_maze ant_trap] [--seconds 2] [--repeats 3]
@@ -156,9 +156,12 @@ def bench_layout(name: str, sizes: list[int], nthread: int, seconds: float, repe
         rate, cpu = np.median(samples[key], axis=0)
         row.update(steps_per_s=float(rate), cpu_us_per_step=float(cpu), samples=samples[key])
     raw, sync = rows["raw"], rows["sync_8"]
-    for row in rows.values():
+    for key, row in rows.items():
         ceiling = rows.get(f"rollout_{row['batch']}")
-        row.update(vs_rollout=row["steps_per_s"] / ceiling["steps_per_s"] if ceiling else None,
+        # Paired within each round (the two ran seconds apart, under the same load), then the median.
+        paired = [a[0] / b[0] for a, b in zip(samples[key], ceiling["samples"])] if ceiling else None
+        row.update(vs_rollout=float(np.median(paired)) if ceiling else None,
+                   cpu_vs_rollout=ceiling["cpu_us_per_step"] / row["cpu_us_per_step"] if ceiling else None,
                    vs_raw=row["steps_per_s"] / raw["steps_per_s"], vs_sync=row["steps_per_s"] / sync["steps_per_s"],
                    cpu_vs_raw=row["cpu_us_per_step"] / raw["cpu_us_per_step"])
     return rows
@@ -166,14 +169,15 @@ def bench_layout(name: str, sizes: list[int], nthread: int, seconds: float, repe
 
 def markdown(results: dict) -> str:
     lines = ["| layout | measurement | batch | threads | env steps/s | x rollout (same batch) | x raw 1-core "
-             "| x SyncVectorEnv | CPU us / env step | CPU x raw |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| x SyncVectorEnv | CPU us / env step | CPU x raw | x rollout, per CPU second |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, rows in results.items():
         for row in rows.values():
             vs_rollout = "" if row["vs_rollout"] is None else f"{row['vs_rollout']:.2f}"
             lines.append(f"| {name} | {row['what']} | {row['batch']} | {row['threads']} | {row['steps_per_s']:,.0f} "
                          f"| {vs_rollout} | {row['vs_raw']:.2f} | {row['vs_sync']:.2f} "
-                         f"| {row['cpu_us_per_step']:.0f} | {row['cpu_vs_raw']:.2f} |")
+                         f"| {row['cpu_us_per_step']:.0f} | {row['cpu_vs_raw']:.2f} "
+                         f"| {'' if row['cpu_vs_rollout'] is None else format(row['cpu_vs_rollout'], '.2f')} |")
     return "\n".join(lines)
 
 
