@@ -179,21 +179,46 @@ class ProbeJournal:
         known: dict[tuple, Probe] = {}
         if not (self.resume and self.path is not None and self.path.exists()):
             return known
-        for line in read_text(self.path, "--resume: the journal").splitlines():
+        for n, line in enumerate(read_text(self.path, "--resume: the journal").splitlines(), 1):
             try:
                 j = json.loads(line)
-                trial_steps = j.get("trial_steps", [j["steps"]])
-            except (json.JSONDecodeError, KeyError, AttributeError):     # a line cut short by the kill
+            except json.JSONDecodeError:     # a line cut short by the kill
                 continue
-            if len(trial_steps) != trials:
-                raise UserError(f"--resume: the journal {self.path} was written with {len(trial_steps)} "
-                                f"trial(s) per probe, this run asks for {trials}; pass the same --trials")
-            known[(tuple(j["src"]), tuple(j["dst"]))] = Probe(
-                tuple(j["src"]), tuple(j["dst"]), j["success"],
-                _decode(j["state"]) if j["success"] else None, trial_steps=trial_steps,
-                trial_success=j.get("trial_success", [j["success"]]),
-                trial_contact=j.get("trial_contact", [False] * len(trial_steps)), known=True)
+            p = self._probe(j, trials, n)
+            known[(p.src, p.dst)] = p
         return known
+
+    def _probe(self, j, trials: int, n: int) -> Probe:
+        """The probe of journal line `n`; a line that parses but is not a probe record is refused."""
+        def bad(what: str) -> UserError:
+            return UserError(f"--resume: line {n} of the journal {self.path} is not a probe record ({what}); "
+                             "delete the journal to plan afresh")
+        if not isinstance(j, dict):
+            raise bad("not a JSON object")
+        cells = [j.get("src"), j.get("dst")]
+        if not all(isinstance(c, list) and len(c) == 2 and all(type(v) is int for v in c) for c in cells):
+            raise bad(f"src and dst must be cell indices [i, j], got {cells[0]!r} and {cells[1]!r}")
+        if not isinstance(j.get("success"), bool):
+            raise bad(f"success must be true or false, got {j.get('success')!r}")
+        trial_steps = j.get("trial_steps", [j.get("steps")])
+        if not (isinstance(trial_steps, list) and all(type(v) is int and v >= 0 for v in trial_steps)):
+            raise bad(f"trial_steps must be a list of step counts, got {trial_steps!r}")
+        if len(trial_steps) != trials:
+            raise UserError(f"--resume: the journal {self.path} was written with {len(trial_steps)} "
+                            f"trial(s) per probe, this run asks for {trials}; pass the same --trials")
+        flags = {k: j.get(k, [j["success"]] if k == "trial_success" else [False] * trials)
+                 for k in ("trial_success", "trial_contact")}
+        for k, v in flags.items():
+            if not (isinstance(v, list) and len(v) == trials and all(isinstance(b, bool) for b in v)):
+                raise bad(f"{k} must be {trials} true/false values, got {v!r}")
+        state = None
+        if j["success"]:
+            try:
+                state = _decode(j["state"])
+            except (KeyError, TypeError, ValueError):
+                raise bad("a successful probe needs its end state") from None
+        return Probe(tuple(cells[0]), tuple(cells[1]), j["success"], state, trial_steps=trial_steps,
+                     trial_success=flags["trial_success"], trial_contact=flags["trial_contact"], known=True)
 
     def __enter__(self) -> ProbeJournal:
         if self.path is not None:

@@ -467,3 +467,29 @@ def test_bad_input_on_the_command_line_is_one_line_and_exit_status_2(bad_runs, n
     for path, data in before.items():          # nothing read was written over
         assert path.read_bytes() == data
     assert not (d / "runs").exists() and not any((d / "out").iterdir())     # refused before any work
+
+
+GOOD_PROBE = {"src": [0, 0], "dst": [0, 1], "success": False, "steps": 3, "trial_steps": [3],
+              "trial_success": [False], "trial_contact": [False], "state": None}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"src": "ab"}, "src and dst must be cell indices"),
+    ({"dst": [0, 1.5]}, "src and dst must be cell indices"),
+    ({"success": "yes"}, "success must be true or false"),
+    ({"trial_steps": ["3"]}, "trial_steps must be a list of step counts"),
+    ({"trial_contact": [1]}, "trial_contact must be 1 true/false values"),
+    ({"success": True, "trial_success": [True], "state": 7}, "needs its end state"),
+    ({"trial_steps": [3, 3]}, "pass the same --trials"),
+])
+def test_a_probe_journal_line_that_is_not_a_probe_is_refused_by_line(tmp_path, change, message):
+    from planner.probes import ProbeJournal
+    path = tmp_path / "plan.journal.jsonl"
+    bad = dict(GOOD_PROBE, **change)
+    path.write_text(json.dumps(GOOD_PROBE) + "\n" + json.dumps(bad) + "\n" + '{"src": [0, ')   # last: cut short
+    with pytest.raises(UserError, match=message) as e:
+        ProbeJournal(path, resume=True).read(trials=1)
+    assert "line 2" in str(e.value) or "--trials" in message
+    path.write_text(json.dumps(GOOD_PROBE) + "\n" + '{"src": [0, ')
+    known = ProbeJournal(path, resume=True).read(trials=1)
+    assert list(known) == [((0, 0), (0, 1))] and known[((0, 0), (0, 1))].trial_steps == [3]
