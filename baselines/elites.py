@@ -348,6 +348,11 @@ def run_folder(method: str, args: QDArgs, layout: Layout) -> Path:
     return Path(args.runs_dir) / (args.run_name or f"{tag}_{layout.name}_{args.seed}")
 
 
+# The value each option added since the first baseline runs had before it existed (what a stored
+# args.json that lacks it means): the policies were tanh networks.
+OPTIONS_BEFORE = {"activation": "tanh"}
+
+
 def parse_qd_args(cls: type, method: str, description: str):
     """A baseline's command line; with --resume, the run's own arguments (its args.json) are the
     defaults, so a resumed run keeps the settings it was started with (a run started before a default
@@ -370,6 +375,8 @@ def parse_qd_args(cls: type, method: str, description: str):
         print(f"warning: {stored_path} names options that no longer exist, ignored: {flags}", file=sys.stderr)
     kept = {k: tuple(v) if isinstance(getattr(defaults, k), tuple) and isinstance(v, list) else v   # JSON lists
             for k, v in stored.items() if k in names}
+    # an option added since the run started: the run goes on as it was made, before the option existed
+    kept = {k: v for k, v in OPTIONS_BEFORE.items() if k in names} | kept
     kept.update(resume=True, run_name=args.run_name, runs_dir=args.runs_dir)
     return tyro.cli(cls, description=description, default=replace(defaults, **kept))
 

@@ -145,7 +145,7 @@ OPTION_RANGES: dict[str, Range] = {
     "start_seeds": Range(1, 10_000, integer=True),
     "margin": Range(0, 100, integer=True), "trials": Range(1, 1000, integer=True),
     "min_successes": Range(1, 1000, integer=True), "trial_noise": Range(0, 10), "trial_shift": DISTANCE0,
-    # baselines (baselines/map_elites.py, pga_me.py, dcg_me.py)
+    # baselines (baselines/map_elites.py, pga_me.py, dcg_me.py, qdpg.py)
     "total_env_steps": Range(1, 10**12, integer=True), "iso_sigma": Range(0, 1e3), "line_sigma": Range(0, 1e3),
     "num_pg": COUNT, "critic_hidden": Range(1, 65_536, integer=True), "critic_lr": LEARNING_RATE,
     "actor_lr": LEARNING_RATE, "pg_lr": LEARNING_RATE, "discount": FRACTION, "tau": FRACTION,
@@ -153,6 +153,9 @@ OPTION_RANGES: dict[str, Range] = {
     "replay_size": Range(1, 10**9, integer=True), "critic_steps": COUNT, "pg_steps": COUNT, "pg_batch": SIMS,
     "actor_batch": SIMS, "actor_hidden": Range(1, 65_536, integer=True), "lengthscale": Range(0, 1e6, low_open=True),
     "descriptor_sigma": Range(0, 1e3),
+    "grad_threads": THREADS, "num_quality_pg": COUNT, "num_diversity_pg": COUNT, "quality_critic_steps": COUNT,
+    "diversity_critic_steps": COUNT, "novelty_threshold": DISTANCE0, "novelty_archive_size": Range(1, 10**8, integer=True),
+    "novelty_neighbours": Range(1, 10**6, integer=True), "novelty_scaling": Range(0, 1e6),
     # other tools
     "weights": Range(0, 1e6), "seconds": Range(0, 1e5, low_open=True), "width": PIXELS,
     "cell": Range(0, 10_000),     # a block's side (m), or a cell's index i j (render.py)
