@@ -54,7 +54,7 @@ class Args:
     """layout name (ant_trap, ant_maze, ...) or a layout .json path"""
     out: str | None = None
     """plan JSON; default runs/plan_<env>.json (a PNG is written beside it; the release's are in results/)"""
-    recipe: Literal["default", "paper", "trap", "maze"] = "default"
+    recipe: Literal["default", "paper", "paper_episode", "trap", "maze"] = "default"
     """named settings (planner/recipes.py); the flags below override them"""
     mode: Literal["async", "frontier", "exact"] = DEFAULT.mode
     """when nodes are settled: exact pops one at a time, frontier and async all within --band"""
@@ -90,6 +90,8 @@ class Args:
     """planning cells added outside the archive bounds on every side"""
     probe_steps: int = 100
     """T: steps (0.05 s each) a probe may take"""
+    within_episode: bool = DEFAULT.within_episode
+    """keep only the cells whose path's probes took no more steps in all than the task's episode"""
     success_radius: float = 0.3
     """epsilon (m): a probe succeeds when the torso comes this near the neighbour's centre"""
     trials: int = DEFAULT.trials
@@ -144,7 +146,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, costs:
         journal_path, resume: probe journal, and whether to replay it (`ProbeJournal`).
     Returns:
         dist (nx + 2m, ny + 2m): path cost (m) of every node indexed by (i + m, j + m), inf where not
-        reached; parent (nx + 2m, ny + 2m, 2): the previous cell of its path (`NO_PARENT` for the
+        reached; steps (nx + 2m, ny + 2m): the steps its path's probes took (`edge_steps`); parent (nx + 2m, ny + 2m, 2): the previous cell of its path (`NO_PARENT` for the
         start and unreached nodes); margin m; start; probes, probes_run, probes_replayed.
 
     Note:
@@ -165,6 +167,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, costs:
     nx, ny = layout.resolution
     m = int(margin)
     dist = np.full((nx + 2 * m, ny + 2 * m), np.inf)
+    steps = np.full((nx + 2 * m, ny + 2 * m), np.inf)
     parent = np.full((nx + 2 * m, ny + 2 * m, 2), NO_PARENT, dtype=int)
     settled = np.zeros((nx + 2 * m, ny + 2 * m), dtype=bool)
 
@@ -179,7 +182,7 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, costs:
 
     start = costs.start
     states = {start: start_state}                # simulator state saved when each node was reached
-    dist[at(start)] = 0.0
+    dist[at(start)] = steps[at(start)] = 0.0
     frontier = Frontier(dist, settled, at, mode, band)
     frontier.push(start, 0.0)
     journal = ProbeJournal(journal_path, resume)
@@ -226,14 +229,21 @@ def plan(layout: Layout, runner: ProbeRunner, start_state: np.ndarray, *, costs:
                     d = dist[at(p.src)] + costs.cost(p, came_from(p.src))
                     if d < dist[at(p.dst)] - 1e-12:
                         dist[at(p.dst)], parent[at(p.dst)] = d, p.src
+                        steps[at(p.dst)] = steps[at(p.src)] + edge_steps(p)
                         states[p.dst] = p.end_state
                         frontier.push(p.dst, d)
                 if ended:
                     bar.set_postfix(probes=probes_run, probes_s=f"{probes_run / max(time.time() - t0, 1e-9):.0f}")
         finally:
             bar.close()
-    return {"dist": dist, "parent": parent, "margin": m, "start": start, "probes": probes_run + probes_replayed,
+    return {"dist": dist, "steps": steps, "parent": parent, "margin": m, "start": start,
+            "probes": probes_run + probes_replayed,
             "probes_run": probes_run, "probes_replayed": probes_replayed}
+
+
+def edge_steps(probe) -> float:
+    """Steps (0.05 s each) an edge takes: the mean over its probe's trials that reached the neighbour."""
+    return float(np.mean([n for n, ok in zip(probe.trial_steps, probe.trial_success) if ok]))
 
 
 def archive_view(result: dict, layout: Layout) -> tuple[np.ndarray, np.ndarray]:
@@ -251,10 +261,16 @@ def tree_path(layout: Layout, result: dict, cell) -> list[list[float]]:
     return path[::-1]
 
 
-def plan_to_json(layout: Layout, result: dict) -> list[dict]:
-    """One record per archive cell: index, center (m), reached, dist (m), parent and path (m) from the start."""
+def plan_to_json(layout: Layout, result: dict, max_steps: int | None = None) -> list[dict]:
+    """One record per archive cell: index, center (m), reached, dist (m), path_steps (the steps its path's
+    probes took), parent and path (m) from the start. With `max_steps`, a cell whose path took more
+    steps is not reached (the paper's "before the episode timeout limit T" read as the whole path)."""
     nx, ny = layout.resolution
     dist, parent = archive_view(result, layout)
+    m = result["margin"]
+    steps = result["steps"][m:m + nx, m:m + ny]
+    if max_steps is not None:
+        dist = np.where(steps <= max_steps, dist, np.inf)
     cells = []
     for i in range(nx):
         for j in range(ny):
@@ -262,6 +278,7 @@ def plan_to_json(layout: Layout, result: dict) -> list[dict]:
             par = parent[i, j]
             cells.append({"index": [i, j], "center": layout.cell_center((i, j)).tolist(), "reached": reached,
                           "dist": float(dist[i, j]) if reached else None,
+                          "path_steps": float(steps[i, j]) if reached else None,
                           "parent": [int(par[0]), int(par[1])] if reached and par[0] > NO_PARENT else None,
                           "path": tree_path(layout, result, (i, j)) if reached else []})
     return cells
@@ -290,7 +307,8 @@ def plan_with_hazard_rounds(agent, layout: Layout, args: Args, start_state: np.n
                           label=(f" {label}" if several else "") + (f" hazard round {r}" if r else ""))
         finally:
             runner.close()
-        cells = [dict(c, frame=frame) for c in plan_to_json(layout, result)]
+        limit = layout.episode_length if args.within_episode else None
+        cells = [dict(c, frame=frame) for c in plan_to_json(layout, result, limit)]
         probes, env_steps = probes + result["probes"], env_steps + runner.env_steps
         reached = [c for c in cells if c["reached"]]
         if r == args.hazard_rounds or not reached:

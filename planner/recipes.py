@@ -47,6 +47,8 @@ class Recipe:
     """routes per cell walked again in a runoff; 0: off"""
     hazard_rounds: int = 0
     """plans made again with the edges where walks went down charged; 0: off"""
+    within_episode: bool = False
+    """keep only the cells whose path's probes took no more steps in all than the task's episode"""
     follow: str = "default"
     """how the evaluator follows the routes (`route_following.FOLLOW_RULES`)"""
 
@@ -64,6 +66,11 @@ DEFAULT = Recipe("default", "reliable edges (3 trials, 2 must succeed), time and
 PAPER = Recipe("paper", "the paper's rule: exact Dijkstra, one trial per probe, edge cost = length, no contact "
                         "cost, one frame, one start, no route walks; the evaluator hands the waypoints one by one",
                mode="exact", trials=1, min_successes=1, edge_speed=0.0, contact_cost=0.0, follow="paper")
+# The paper's rule read the other way: "only adds [a cell] ... if the agent reaches within epsilon of
+# [it] before the episode timeout limit T" taken as the whole path from the start, not each probe.
+PAPER_EPISODE = replace(PAPER, name="paper_episode", within_episode=True,
+                        summary="the paper's rule, a cell kept only if its path's probes took no more steps in all "
+                                "than the task's episode (250 on AntTrap, 3000 on AntMaze)")
 TRAP = Recipe("trap", "AntTrap's shipped plan: 3 starts x the 8 symmetry frames x 2 corner tolerances, chosen by "
                       "2 walks per route and a runoff of the best 6, after one hazard round",
               frames=("all",), start_seeds=3, corner_tolerances=(0.25, 0.4), route_trials=2, runoff_routes=6,
@@ -72,4 +79,4 @@ MAZE = Recipe("maze", "AntMaze's shipped plan: rows and columns rather than diag
                       "round; the evaluator samples actions where the ant stalls and holds wall-side cells off the wall",
               off_axis_cost=1.0, turn_cost=1.0, hazard_rounds=1, follow="maze")
 
-RECIPES = {r.name: r for r in (DEFAULT, PAPER, TRAP, MAZE)}
+RECIPES = {r.name: r for r in (DEFAULT, PAPER, PAPER_EPISODE, TRAP, MAZE)}

@@ -134,3 +134,25 @@ def test_a_plan_made_before_the_recipes_is_followed_by_todays_defaults_or_the_re
     maze = str(ROOT / "results" / "plan_ant_maze.json")
     _, _, controller, _, _, _, source, _ = ec.plan_units(ec.parse_args(["--plan", maze, "--recipe", "maze"]))
     assert controller.stall_steps == 40 and source["hold_clearance"] == 0.75 and source["held_off_walls"] > 0
+
+
+def test_paper_episode_keeps_the_cells_whose_path_fits_the_episode():
+    """The other reading of the paper's rule: a cell is kept only if its path's probes took no more
+    steps in all than the episode. Its steps are the sum of its tree path's probe lengths."""
+    from planner.probes import Probe
+    layout = small_layout()
+    res = dp.plan(layout, StraightLineRunner(layout, steps=uneven), np.zeros(2),
+                  costs=EdgeCosts(layout, edge_speed=0.0, contact_cost=0.0), mode="exact", progress=False)
+    reached = {(int(i), int(j)) for i, j in zip(*np.nonzero(np.isfinite(res["dist"])))}
+    for cell in reached:
+        path = [tuple(int(v) for v in layout.cell_of(xy)) for xy in dp.tree_path(layout, res, cell)]
+        assert res["steps"][cell] == sum(uneven(Probe(a, b)) for a, b in zip(path, path[1:])), cell
+    limit = float(np.median([res["steps"][c] for c in reached]))
+    cells = dp.plan_to_json(layout, res, max_steps=limit)
+    kept = {tuple(c["index"]) for c in cells if c["reached"]}
+    assert kept == {c for c in reached if res["steps"][c] <= limit} and 0 < len(kept) < len(reached)
+    assert {tuple(c["index"]) for c in dp.plan_to_json(layout, res) if c["reached"]} == reached
+    assert all(c["path_steps"] == res["steps"][tuple(c["index"])] for c in cells if c["reached"])
+    episode, paper = dp.parse_args(["--recipe", "paper_episode"]), dp.parse_args(["--recipe", "paper"])
+    assert settings(episode) == dict(settings(paper), within_episode=True) and not paper.within_episode
+    assert RECIPES["paper_episode"].follow == "paper"
