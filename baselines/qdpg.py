@@ -136,10 +136,10 @@ class NoveltyArchive:
         # joined so far, so each candidate is compared with those of its 3 x 3 neighbouring squares only.
         grid: dict[tuple, list[np.ndarray]] = {}
         joined = []
-        limit = self.threshold ** 2
+        limit, side = self.threshold ** 2, self.threshold or 1.0     # threshold 0: only repeats are kept out
         for i in candidates:
             p = points[i]
-            cx, cy = (int(c) for c in np.floor(p[:2] / self.threshold))
+            cx, cy = (int(c) for c in np.floor(p[:2] / side))
             if any(float(((p - q) ** 2).sum()) <= limit
                    for dx in (-1, 0, 1) for dy in (-1, 0, 1) for q in grid.get((cx + dx, cy + dy), ())):
                 continue

@@ -63,6 +63,8 @@ def test_novelty_archive_update_rule():
     again = NoveltyArchive(threshold=0.5, max_size=4)
     again.load(archive.state())
     assert again.insert([[0, 0], [4.8, 0.2]]) == 1 and again.data[1].tolist() == [0, 0]
+    # threshold 0: only a point already there stays out
+    assert NoveltyArchive(threshold=0.0, max_size=10).insert([[0, 0], [0, 0], [0.01, 0]]) == 2
 
 
 def test_state_descriptors_undo_the_observation_scaling_and_clip_to_the_bounds():
