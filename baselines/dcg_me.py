@@ -303,8 +303,10 @@ def critic_loss(critic: DCCritic, batch: dict, target: torch.Tensor) -> torch.Te
 class DCGLearner:
     """The descriptor-conditioned twin critic and actor, their targets and optimisers; the PG variation."""
 
-    def __init__(self, policies: MLPPolicies, args: Args, rng: np.random.Generator):
+    def __init__(self, policies: MLPPolicies, args: Args):
         self.policies, self.args = policies, args
+        # its own generators, so that a resumed run draws what an uninterrupted one would
+        rng = np.random.default_rng(args.seed + 3)
         self.actor_net = actor_network(args.actor_hidden)
         self.critic = DCCritic(args.critic_hidden)
         self.critic_target = copy.deepcopy(self.critic)
@@ -444,7 +446,7 @@ def main() -> None:
     args = parse_qd_args(Args, METHOD, __doc__.split("\n\n")[0])
     check_dcg_args(check_args(args))
     run = DCGRun(args)
-    learner = DCGLearner(run.policies, args, run.rng)
+    learner = DCGLearner(run.policies, args)
     buffer = DCReplayBuffer(args.replay_size)
     if args.resume:
         learner.load(run.state)

@@ -433,8 +433,11 @@ class QDRun:
                 or meta.get("activation", "tanh") != self.args.activation):
             raise UserError(f"--resume: {self.dir} was run on another layout or network; resume with the same --env, "
                             "--hidden and --activation")
-        if len(tensors["solutions"]):
-            self.archive.add(tensors["solutions"], tensors["objectives"], tensors["measures"])
+        # one at a time, in the saved order (save_archive writes pyribs' order of occupied cells): pyribs
+        # draws parents by position in that list, which one batch add would rebuild in cell order, so a
+        # resumed run would draw other parents than an uninterrupted one
+        for sol, obj, meas in zip(tensors["solutions"], tensors["objectives"], tensors["measures"]):
+            self.archive.add(sol[None], obj[None], meas[None])
         self.state = torch.load(self.state_path, weights_only=True)
         self.iteration, self.env_steps, self.wall = (int(self.state["iteration"]), int(self.state["env_steps"]),
                                                      float(self.state["wall_time_s"]))

@@ -124,7 +124,7 @@ class _TargetCritic(torch.nn.Module):
 def test_pg_variation_climbs_the_critic_toward_each_parents_own_descriptor():
     pol = MLPPolicies(hidden=(16, 16), activation="relu")
     args = Args(pg_steps=40, pg_batch=32, pg_lr=5e-3, actor_hidden=(8,), critic_hidden=(8,))
-    learner = DCGLearner(pol, args, np.random.default_rng(0))
+    learner = DCGLearner(pol, args)
     buf = DCReplayBuffer(500)
     rng = np.random.default_rng(1)
     buf.add({"obs": rng.normal(size=(500, 29)), "action": rng.uniform(-1, 1, (500, 8)), "reward": np.zeros(500),
@@ -184,7 +184,7 @@ def test_archive_update_and_the_policy_archive_cover_the_same_cells(tiny_layout,
     args = Args(env=str(tiny_layout), runs_dir=str(tmp_path), run_name="dcg", batch_size=4, num_pg=2, init_batch=4,
                 slots=4, hidden=(8,), actor_hidden=(8,), critic_hidden=(8,), checkpoint_every=1)
     run = DCGRun(args)
-    run.learner = DCGLearner(run.policies, args, run.rng)
+    run.learner = DCGLearner(run.policies, args)
     layout = run.layout
     params = run.policies.init(4, np.random.default_rng(0))
     # offspring 0 and 1 land in one cell: the fitter (1) stays; 2 and 3 in cells of their own
@@ -242,6 +242,14 @@ def test_tiny_run_resumes_and_both_archives_are_scored(tiny_layout, tmp_path, mo
     state2 = torch.load(folder / "state.pt", weights_only=True)
     assert meta2["iteration"] > meta["iteration"] and state2["td3_steps"] == 3 * (meta2["iteration"] - 1)
     assert state2["buffer_size"] == meta2["env_steps"]
+    # the stop changed nothing: a run straight to the same budget ends with the same elites and actor
+    r = _cli("baselines/dcg_me.py", *common[:-4], "--run-name", "straight", "--checkpoint-every", "1",
+             "--total-env-steps", "1000")
+    assert r.returncode == 0, r.stderr
+    for name in ("archive", "policy_archive"):
+        a, b = (load_archive(tmp_path / run / f"{name}.safetensors")[0] for run in ("dcg", "straight"))
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{name} {k}")
     out = tmp_path / "cm.json"
     for name, row in (("archive", "DCG-ME (Archive)"), ("policy_archive", "DCG-ME (Policy)")):
         path = folder / f"{name}.safetensors"
