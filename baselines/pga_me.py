@@ -59,6 +59,9 @@ from envs import ACT_DIM, UserError, run_cli
 from envs.errors import interrupts_deferred
 
 METHOD = "PGA-ME"
+# Policies per batched PG pass: 128 at once took about 1.5x the CPU time of two passes of 64 (measured
+# on this project's 2-core machine), whose (64 x 256, 256) critic activations sit better in cache.
+PG_GROUP = 64
 
 
 @dataclass
@@ -247,16 +250,18 @@ class TD3:
 
     def pg_variation(self, parents: np.ndarray, buffer: ReplayBuffer, threads: int | None = 1) -> np.ndarray:
         """`pg_steps` Adam steps of every parent (P, D) on -mean Q1(s, pi(s)), on one minibatch of states
-        per step shared by all of them. The parents are split into `threads` groups that take their
-        steps in parallel (`run_threads`), each group's step one batched pass; Adam is per-parameter,
-        so the groups, like the parents within a group, do not affect each other."""
+        per step shared by all of them. The parents are split into groups of at most PG_GROUP, at least
+        `threads` of them, that take their steps in parallel (`run_threads`), each group's step one
+        batched pass; Adam is per-parameter, so the groups, like the parents within a group, do not
+        affect each other."""
         a = self.args
         parents = torch.as_tensor(np.asarray(parents, dtype=np.float32))
         if not len(parents):
             return parents.numpy()
         # every step's states drawn at once, so the groups run without waiting for each other
         obs = buffer.sample(a.pg_steps * a.pg_batch, self.gen, keys=("obs",))["obs"].reshape(a.pg_steps, a.pg_batch, -1)
-        groups = torch.tensor_split(parents, min(len(parents), threads or len(os.sched_getaffinity(0))))
+        threads = threads or len(os.sched_getaffinity(0))
+        groups = torch.tensor_split(parents, min(len(parents), max(threads, -(-len(parents) // PG_GROUP))))
         for p in self.critic.parameters():
             p.requires_grad_(False)
         try:
