@@ -40,6 +40,7 @@ from planner.recipes import DEFAULT, RECIPES
 from planner.route_choice import ROUTE_TRIAL_SEED, RUNOFF_SEED, choose_routes, merge_frame_plans, with_corner_tolerances
 from plotting import plot_plan
 from policy import atomic_write, load_policy
+from ray_executor import RAY_OPTION_RANGES, open_executor
 from route_following import evaluate_routes, route_of_cell
 
 HAZARD_SEED = 3_000_003        # + the plan's seed + the round: reset noise of the walks of --hazard-rounds
@@ -106,6 +107,10 @@ class Args:
     """sims stepped together (each trial takes one)"""
     nthread: int = 2
     """threads stepping the sims"""
+    ray: str | None = None
+    """run the route walks (--route-trials, --hazard-rounds) on Ray workers: local, auto or a head's HOST:PORT (`ray_executor`)"""
+    ray_workers: int | None = None
+    """with --ray: workers, one CPU each; default every CPU of the instance or cluster"""
     seed: int = 0
     """seed of the start state's reset noise"""
     resume: bool = False
@@ -285,7 +290,8 @@ def plan_to_json(layout: Layout, result: dict, max_steps: int | None = None) -> 
 
 
 def plan_with_hazard_rounds(agent, layout: Layout, args: Args, start_state: np.ndarray, frame: str, journal: Path,
-                            label: str, success_radius: float, hazard: dict) -> tuple[list[dict], int, int]:
+                            label: str, success_radius: float, hazard: dict,
+                            executor=None) -> tuple[list[dict], int, int]:
     """One plan in symmetry `frame` from `start_state`, made again `args.hazard_rounds` times: after each
     round every route is walked `args.hazard_walks` times (`route_following.evaluate_routes`), each walk
     that went down is blamed on the edge of its route nearest to where it did (`tally_upsets`), and the
@@ -316,7 +322,7 @@ def plan_with_hazard_rounds(agent, layout: Layout, args: Args, start_state: np.n
         t1 = time.time()
         routes = [route_of_cell(dict(c, corner_tolerance=hazard["corner_tolerance"])) for c in reached]
         res = evaluate_routes(agent, layout, routes, args.hazard_walks, success_radius=success_radius,
-                              seed=HAZARD_SEED + args.seed + r, resume=args.resume,
+                              seed=HAZARD_SEED + args.seed + r, resume=args.resume, executor=executor,
                               journal=journal.with_name(f"{base}.hazard{r}.walks.jsonl"))
         tally_upsets(layout, reached, res, tally)
         penalty = hazard_penalty(tally, args.hazard_cost)
@@ -345,7 +351,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 def main() -> None:
-    args = check_args(parse_args())
+    args = check_args(parse_args(), ranges=RAY_OPTION_RANGES)
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     layout = load_layout(args.env)
     if args.runoff_routes and not args.route_trials:
@@ -385,13 +391,14 @@ def main() -> None:
     start_states = dict(zip(seeds, start_sims.get_state()))
     start_sims.close()
     t0 = time.time()
+    executor = open_executor(args.ray, args.ray_workers)     # None without --ray; its workers end with this process
     plans, probes, env_steps = {}, 0, 0
     hazard = {"rounds": args.hazard_rounds, "walks": args.hazard_walks, "cost": args.hazard_cost,
               "seed": HAZARD_SEED + args.seed, "corner_tolerance": tolerances[0], "episodes": 0, "env_steps": 0,
               "wall_time_s": 0.0, "walks_upset": {}}
     for s, name, label in plan_keys:
         cells, n_probes, n_steps = plan_with_hazard_rounds(agent, layout, args, start_states[s], name, journals[label],
-                                                           label, success_radius, hazard)
+                                                           label, success_radius, hazard, executor)
         plans[label] = [dict(c, **({"start_seed": s} if args.start_seeds > 1 else {})) for c in cells]
         probes, env_steps = probes + n_probes, env_steps + n_steps
     plans = with_corner_tolerances(plans, tolerances)
@@ -401,7 +408,9 @@ def main() -> None:
         cells, route_trials = choose_routes(agent, layout, plans, cells, frame_summary, args.route_trials,
                                             args.runoff_routes, args.runoff_trials, success_radius,
                                             ROUTE_TRIAL_SEED + args.seed, RUNOFF_SEED + args.seed,
-                                            journal.with_name(stem), args.resume)
+                                            journal.with_name(stem), args.resume, executor)
+    if executor is not None:
+        executor.close()
     wall = time.time() - t0
     n_reached = sum(c["reached"] for c in cells)
     doc = {"env": layout.name, "layout": layout.to_dict(), "ckpt": args.ckpt, "recipe": args.recipe,

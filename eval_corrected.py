@@ -39,6 +39,7 @@ from envs.plans import read_plan
 from envs.validation import check_args, read_text, refuse_overwrite
 from plotting import plot_heatmaps
 from policy import atomic_write, load_policy
+from ray_executor import RAY_OPTION_RANGES, open_executor
 from route_following import (FOLLOW_RULES, HOLD_RADIUS, LOOKAHEAD, PASS_RADIUS, Route, RouteController,  # noqa: F401
                              act_in_frames, episode_seed, evaluate_routes, evaluate_units, follow_route, route_legs,
                              route_of_cell, route_waypoints, routes_from_plan, sample_routes)
@@ -95,6 +96,10 @@ class Args:
     """episodes stepped together"""
     nthread: int = 2
     """threads stepping the sims"""
+    ray: str | None = None
+    """run the episodes on Ray workers (`ray_executor`): local (a Ray instance started here), auto (this machine's cluster) or a head's HOST:PORT"""
+    ray_workers: int | None = None
+    """with --ray: workers, one CPU each; default every CPU of the instance or cluster"""
     seed: int = 0
     """seed of the episodes' reset noise"""
     resume: bool = False
@@ -383,7 +388,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
 
 
 def main() -> None:
-    args = check_args(parse_args())
+    args = check_args(parse_args(), ranges=RAY_OPTION_RANGES)
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
     if args.num_evals < 1:
         raise UserError(f"--num-evals must be at least 1, got {args.num_evals}")
@@ -404,13 +409,19 @@ def main() -> None:
     if Path(args.out).exists():      # its rows are merged with ours: refuse a file that is not a table now
         read_metrics_table(args.out)
     t0 = time.time()
-    res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
-                         seed=args.seed, batch=args.batch,
-                         nthread=args.nthread, journal=journal, resume=args.resume)
+    executor = open_executor(args.ray, args.ray_workers)
+    try:
+        res = evaluate_units(controller, layout, targets, args.num_evals, success_radius=success_radius,
+                             seed=args.seed, batch=args.batch, nthread=args.nthread, journal=journal,
+                             resume=args.resume, executor=executor)
+    finally:
+        if executor is not None:
+            executor.close()
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
     common = {"num_evals": args.num_evals, "aggregate": args.aggregate, "episode_length": layout.episode_length,
               **source, "wall_time_s": wall, "reset_noise": "independent",
+              **({"ray_workers": executor.workers} if executor is not None else {}),
               **({"resumed_episodes": res["replayed_episodes"]} if res["replayed_episodes"] else {})}
     row = {**metrics, **common}
     out = Path(args.out)

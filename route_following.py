@@ -6,17 +6,20 @@ A `Route` is a way to reach one archive cell: waypoints from the start to the ce
 ant's symmetry frame it is walked in and its corner tolerance. `RouteController` hands the policy
 one waypoint after another (`envs.routes.follow_route`: advance within a pass radius, steer at a
 look-ahead point that cuts no corner) and `evaluate_units` runs any controller's episodes in the
-vector env, batched, seeded per (unit, episode) and journaled. `FollowRule` names the following
-settings; `FOLLOW_RULES["paper"]` is the paper's rule: the waypoints one by one, the mean action.
+vector env, in blocks (`run_block`), seeded per (unit, episode) and journaled, here or on Ray workers
+(`ray_executor`) with the same numbers. `FollowRule` names the following settings;
+`FOLLOW_RULES["paper"]` is the paper's rule: the waypoints one by one, the mean action.
 
 Both the planner (its route walks) and the evaluator (`eval_corrected.py`) import this module.
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from envs import ACT_DIM, AntGoalSims, Layout, UserError
 from envs.reward import torso_up
@@ -47,6 +50,13 @@ HOLD_RADIUS = 2.0
 # m (`RouteController`, stall_steps): an ant that keeps within this distance of one point is standing still;
 # a walking ant covers it in 3-4 steps.
 STALL_RADIUS = 0.25
+# The policy's float32 matmuls (torch 2.13, CPU, one thread) round every row of a batch alike from 4
+# rows on, and otherwise for 1-3 rows (another kernel); on several threads the rows are split among
+# them by the batch's size, and more sizes round otherwise. A block runs on one torch thread
+# (`run_block`) and each forward pass gets at least this many rows (`act_padded`), so an episode's
+# actions do not depend on which episodes share its block, and a block run on a Ray worker
+# (`ray_executor`) gives what it gives here (tests/test_ray_executor.py).
+MIN_FORWARD_ROWS = 4
 
 
 
@@ -163,8 +173,22 @@ def act_in_frames(agent, obs: np.ndarray, frames: np.ndarray, noise: np.ndarray 
     out = np.empty((len(obs), ACT_DIM))
     for name in np.unique(frames):
         rows = frames == name
-        out[rows] = in_frame(agent, name).act(obs[rows], noise=None if noise is None else noise[rows])
+        out[rows] = act_padded(in_frame(agent, name), obs[rows], None if noise is None else noise[rows])
     return out
+
+
+def act_padded(policy, obs: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
+    """`policy.act(obs, noise=noise)` run on at least `MIN_FORWARD_ROWS` rows (padded with copies of
+    the first, their noise zero, their actions dropped), so that a row's action is the same whatever
+    rows share its forward pass."""
+    n = len(obs)
+    if n >= MIN_FORWARD_ROWS:
+        return policy.act(obs, noise=noise)
+    fill = MIN_FORWARD_ROWS - n
+    obs = np.concatenate([obs, np.repeat(obs[:1], fill, axis=0)])
+    if noise is not None:
+        noise = np.concatenate([noise, np.zeros((fill, noise.shape[1]))])
+    return policy.act(obs, noise=noise)[:n]
 
 
 def episode_seed(seed: int, unit: int, k: int) -> int:
@@ -172,9 +196,78 @@ def episode_seed(seed: int, unit: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, unit, k]).generate_state(1)[0])
 
 
+@dataclass
+class EpisodeJob:
+    """What running a block of `evaluate_units` episodes needs, here or on a Ray worker
+    (`ray_executor`): the controller, the layout, each unit's target point (U, 2), the success
+    radius (m), the seed of the episodes' reset noise and the sims a block is stepped in."""
+    controller: object
+    layout: Layout
+    targets: np.ndarray
+    success_radius: float
+    seed: int
+    sims: int
+
+    def make_sims(self, nthread: int) -> AntGoalSims:
+        return AntGoalSims(self.layout, self.sims, success_radius=self.success_radius,
+                           max_episode_steps=self.layout.episode_length, nthread=nthread)
+
+
+def run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]]) -> dict:
+    """The episodes `chunk` [(unit, evaluation)] run together in `sims` (`job.make_sims`), each from its
+    own reset noise (`episode_seed`), on one torch thread (`MIN_FORWARD_ROWS`): the per-episode results
+    of `evaluate_units` (arrays (n, ...), in the order of `chunk`) and env_steps, the steps taken."""
+    with one_torch_thread():
+        return _run_block(job, sims, chunk)
+
+
+@contextmanager
+def one_torch_thread():
+    """torch on one intra-op thread inside the block, as it was outside after it."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]]) -> dict:
+    controller, layout, targets, radius = job.controller, job.layout, job.targets, job.success_radius
+    units = np.array([u for u, _ in chunk])
+    idx = np.arange(len(chunk))
+    sims.seed([episode_seed(job.seed, u, k) for u, k in chunk], idx)
+    sims.reset(idx, goals=targets[units])
+    controller.begin(sims, units)
+    ret = np.zeros(len(chunk))
+    alive = np.ones(len(chunk), dtype=bool)
+    arrived = np.full(len(chunk), -1)
+    upturned = np.full(len(chunk), -1)
+    env_steps = 0
+    for t in range(1, layout.episode_length + 1):
+        a = np.flatnonzero(alive)
+        if not len(a):
+            break
+        obs, _, term, _, info = sims.step(controller.act(sims, a), a)
+        env_steps += len(a)
+        ret[a] += info["task_reward"]
+        alive[a[term]] = False
+        near = np.linalg.norm(info["xy"] - targets[units[a]], axis=1) < radius
+        first = a[near & (arrived[a] < 0)]
+        arrived[first] = t
+        down = a[torso_up(obs[:, 3:7]) < 0.0]     # obs: goal offset (2), then qpos[2:]: z, quaternion
+        upturned[down[upturned[down] < 0]] = t
+    xy = layout.clip_to_bounds(sims.xy(idx))
+    qpos = sims.qpos(idx)
+    return {"objective": ret, "final_xy": xy, "fell": ~alive, "arrival": arrived,
+            "flipped": alive & (torso_up(qpos[:, 3:7]) < 0.0), "flip_step": upturned,
+            "final_z": qpos[:, 2].copy(), "env_steps": env_steps}
+
+
 def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: int, *, success_radius: float,
                    seed: int = 0, batch: int = 256, nthread: int = 2,
-                   progress: bool = True, journal: str | Path | None = None, resume: bool = False) -> dict:
+                   progress: bool = True, journal: str | Path | None = None, resume: bool = False,
+                   executor=None) -> dict:
     """Run each of U ways to reach a cell (targets (U, 2): the cell's point, m) in `num_evals` envs.
 
     `controller.begin(sims, units)` is told which unit runs in each env of a batch after the reset;
@@ -187,75 +280,64 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
     height at the end (m; for a fall, where it left the healthy range); env_steps, the steps behind
     these results; replayed_episodes, how many of them were read back from the journal.
 
-    With a `journal` path every finished batch is appended to it (`episode_journal`), and with
-    `resume` the batches it holds are read back, not simulated again; the controller then needs a
+    The episodes run in blocks of `batch` (`run_block`): here, one after another, or with an
+    `executor` (`ray_executor.RayExecutor`: its `run(job, blocks)` yields (first episode index,
+    results) once per block, in any order) on other processes or machines, with the same numbers.
+    With a `journal` path every finished block is appended to it (`episode_journal`), and with
+    `resume` the blocks it holds are read back, not simulated again; the controller then needs a
     `journal_key()` (what decides its actions) for the journal's fingerprint.
     """
     targets = np.asarray(targets, dtype=float).reshape(-1, 2)
-    U, N, T = len(targets), num_evals, layout.episode_length
+    U, N = len(targets), num_evals
     episodes = [(u, k) for u in range(U) for k in range(N)]
     results = {"objective": np.zeros((U, N)), "final_xy": np.zeros((U, N, 2)), "fell": np.zeros((U, N), dtype=bool),
                "arrival": np.full((U, N), -1), "flipped": np.zeros((U, N), dtype=bool),
                "flip_step": np.full((U, N), -1), "final_z": np.zeros((U, N))}
+    job = EpisodeJob(controller, layout, targets, success_radius, seed, min(batch, len(episodes)) or 1)
+    blocks = [(lo, episodes[lo:lo + job.sims]) for lo in range(0, len(episodes), job.sims)]
     env_steps = 0
-    sims = AntGoalSims(layout, min(batch, len(episodes)) or 1, success_radius=success_radius,
-                       max_episode_steps=T, nthread=nthread)
     log = None
     if journal is not None:
         # False stands where the reset noise could once be shared: journals written then still resume
-        key = fingerprint(controller.journal_key(), layout.to_dict(), targets, N, seed, False, sims.num,
+        key = fingerprint(controller.journal_key(), layout.to_dict(), targets, N, seed, False, job.sims,
                           success_radius)
         log = EpisodeJournal(journal, key, len(episodes), resume)
     bar = progress_bar(total=len(episodes), unit="episode", desc=f"eval {layout.name}", disable=not progress)
     replayed = 0
-    try:
-        for lo in range(0, len(episodes), sims.num):
-            chunk = episodes[lo:lo + sims.num]
-            units, evals = np.array(chunk).T
-            if log is not None and lo in log.done:
-                for name, values in log.done[lo].items():
-                    if name == "env_steps":
-                        env_steps += int(values)
-                    else:
-                        results[name][units, evals] = values
-                replayed += len(chunk)
-                bar.update(len(chunk))
-                continue
-            steps_before = env_steps
-            idx = np.arange(len(chunk))
-            sims.seed([episode_seed(seed, u, k) for u, k in chunk], idx)
-            sims.reset(idx, goals=targets[units])
-            controller.begin(sims, units)
-            ret = np.zeros(len(chunk))
-            alive = np.ones(len(chunk), dtype=bool)
-            arrived = np.full(len(chunk), -1)
-            upturned = np.full(len(chunk), -1)
-            for t in range(1, T + 1):
-                a = np.flatnonzero(alive)
-                if not len(a):
-                    break
-                obs, _, term, _, info = sims.step(controller.act(sims, a), a)
-                env_steps += len(a)
-                ret[a] += info["task_reward"]
-                alive[a[term]] = False
-                near = np.linalg.norm(info["xy"] - targets[units[a]], axis=1) < success_radius
-                first = a[near & (arrived[a] < 0)]
-                arrived[first] = t
-                down = a[torso_up(obs[:, 3:7]) < 0.0]     # obs: goal offset (2), then qpos[2:]: z, quaternion
-                upturned[down[upturned[down] < 0]] = t
-            xy = layout.clip_to_bounds(sims.xy(idx))
-            qpos = sims.qpos(idx)
-            batch_results = {"objective": ret, "final_xy": xy, "fell": ~alive, "arrival": arrived,
-                             "flipped": alive & (torso_up(qpos[:, 3:7]) < 0.0), "flip_step": upturned,
-                             "final_z": qpos[:, 2]}
-            for name, values in batch_results.items():
+
+    def store(chunk: list, block: dict) -> None:
+        nonlocal env_steps
+        units, evals = np.array(chunk).T
+        for name, values in block.items():
+            if name == "env_steps":
+                env_steps += int(values)
+            else:
                 results[name][units, evals] = values
+        bar.update(len(chunk))
+
+    sims = None
+    try:
+        todo = []
+        for lo, chunk in blocks:
+            if log is not None and lo in log.done:
+                store(chunk, log.done[lo])
+                replayed += len(chunk)
+            else:
+                todo.append((lo, chunk))
+        if executor is None:
+            sims = job.make_sims(nthread) if todo else None
+            finished = ((lo, run_block(job, sims, chunk)) for lo, chunk in todo)
+        else:
+            finished = executor.run(job, todo)
+        chunks = dict(todo)
+        for lo, block in finished:
+            store(chunks[lo], block)
             if log is not None:
-                log.record(lo, {**batch_results, "env_steps": env_steps - steps_before})
-            bar.update(len(chunk))
+                log.record(lo, block)
     finally:
         bar.close()
-        sims.close()
+        if sims is not None:
+            sims.close()
         if log is not None:
             log.close()
     return {**results, "env_steps": env_steps, "replayed_episodes": replayed}
@@ -264,14 +346,15 @@ def evaluate_units(controller, layout: Layout, targets: np.ndarray, num_evals: i
 def evaluate_routes(agent, layout: Layout, routes: list[Route], num_evals: int, *, success_radius: float,
                     lookahead: float = LOOKAHEAD, pass_radius: float = PASS_RADIUS, route_actions: str = "mean",
                     seed: int = 0, batch: int = 256, nthread: int = 2,
-                    progress: bool = True, journal: str | Path | None = None, resume: bool = False) -> dict:
+                    progress: bool = True, journal: str | Path | None = None, resume: bool = False,
+                    executor=None) -> dict:
     """`evaluate_units` of planned routes followed by the goal-conditioned policy (`RouteController`);
     `lookahead = pass_radius = success_radius` gives the plain rule (steer at the next cell centre)."""
     targets = np.array([r.waypoints[-1] for r in routes]).reshape(-1, 2)
     controller = RouteController(agent, routes, pass_radius, lookahead, route_actions)
     return evaluate_units(controller, layout, targets, num_evals,
-                          success_radius=success_radius, seed=seed, batch=batch,
-                          nthread=nthread, progress=progress, journal=journal, resume=resume)
+                          success_radius=success_radius, seed=seed, batch=batch, nthread=nthread,
+                          progress=progress, journal=journal, resume=resume, executor=executor)
 
 
 def route_waypoints(path: list) -> np.ndarray:

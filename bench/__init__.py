@@ -6,6 +6,7 @@ Benchmarks (throughput against the physics ceiling; JSON in bench/results/):
     bench_planner    the planner's full-map wall time, probes/s and env steps/s
     bench_eval       the evaluator's episodes/s and env steps/s
     bench_baselines  the baselines' batched multi-policy rollout
+    bench_ray        the evaluator on 2 Ray workers against the local path; a cost model for 16-256 cores
 
 Analysis of plans, evaluations and policies:
     search_cost       env steps and wall time each method spent on its archive (results/search_cost.*)

@@ -62,7 +62,7 @@ def with_corner_tolerances(plans: dict[str, list[dict]], tolerances: list[float]
 def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trials: int, success_radius: float,
                       seed: int = ROUTE_TRIAL_SEED, progress: bool = True,
                       only: dict[str, list[int]] | None = None, journal: Path | None = None,
-                      resume: bool = False) -> tuple[dict[str, dict], int]:
+                      resume: bool = False, executor=None) -> tuple[dict[str, dict], int]:
     """Walk each plan's route to each cell it reached (or, with `only`, to the cells {label: [cell
     index]} given) `trials` times from the start, in the plan's frame, as the evaluator does (its
     look-ahead, the final cell held to the episode's end), with the reset noise of seed stream `seed`.
@@ -71,12 +71,13 @@ def walk_frame_routes(agent, layout: Layout, plans: dict[str, list[dict]], trial
     never got there counts the episode length), the mean final distance (m) to the centre, walks that
     fell or ended on the ant's back, and the number of walks; NaN where the cell was not walked; and
     the walks' env steps. With a `journal` the walks are journaled, and with `resume` read back
-    (`evaluate_units`, whose env steps count the replayed ones too)."""
+    (`evaluate_units`, whose env steps count the replayed ones too); with an `executor`
+    (`ray_executor.open_executor`) the walks run on its workers."""
     units = [(f, i) for f, cells in plans.items() for i, c in enumerate(cells)
              if c["reached"] and (only is None or i in only.get(f, ()))]
     routes = [route_of_cell(plans[f][i]) for f, i in units]
     res = evaluate_routes(agent, layout, routes, trials, success_radius=success_radius, seed=seed, progress=progress,
-                          journal=journal, resume=resume)
+                          journal=journal, resume=resume, executor=executor)
     T = layout.episode_length
     out = {f: {k: np.full(len(cells), np.nan) for k in WALK_STATS} for f, cells in plans.items()}
     upset = res["fell"] | res["flipped"]
@@ -159,7 +160,7 @@ def choose_by_route_trials(plans: dict[str, list[dict]], walks: dict[str, dict],
 
 def choose_routes(agent, layout: Layout, plans: dict[str, list[dict]], cells: list[dict], summary: dict,
                   trials: int, runoff: int, runoff_trials: int, success_radius: float, seed: int, runoff_seed: int,
-                  journal_stem: Path, resume: bool = False) -> tuple[list[dict], dict]:
+                  journal_stem: Path, resume: bool = False, executor=None) -> tuple[list[dict], dict]:
     """Per cell, the route among `plans` ({label: cell list, aligned}) that walks best: every route
     walked `trials` times (`walk_frame_routes`, reset noise of seed stream `seed`), then, with
     `runoff` > 0, each cell's best `runoff` routes `runoff_trials` times more (`runoff_seed`), and
@@ -169,14 +170,15 @@ def choose_routes(agent, layout: Layout, plans: dict[str, list[dict]], cells: li
     rate."""
     t1 = time.time()
     walks, walk_steps = walk_frame_routes(agent, layout, plans, trials, success_radius, seed, resume=resume,
-                                          journal=journal_stem.with_name(f"{journal_stem.name}.walks.jsonl"))
+                                          journal=journal_stem.with_name(f"{journal_stem.name}.walks.jsonl"),
+                                          executor=executor)
     walk_time, runoff_summary = time.time() - t1, None
     if runoff:
         t2 = time.time()
         finalists = runoff_routes(plans, walks, runoff)
         runoff_walks, runoff_steps = walk_frame_routes(
             agent, layout, plans, runoff_trials, success_radius, runoff_seed, only=finalists, resume=resume,
-            journal=journal_stem.with_name(f"{journal_stem.name}.runoff.jsonl"))
+            journal=journal_stem.with_name(f"{journal_stem.name}.runoff.jsonl"), executor=executor)
         walks = pool_walks(walks, runoff_walks)
         runoff_summary = {"routes": runoff, "trials": runoff_trials, "seed": runoff_seed,
                           "cells": len(set().union(*finalists.values())),

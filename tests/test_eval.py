@@ -101,12 +101,11 @@ def test_evaluate_routes_runs_full_episodes():
     z_lo, z_hi = layout.healthy_z                          # the torso's end height: in range unless it fell
     inside = (res["final_z"] >= z_lo) & (res["final_z"] <= z_hi)
     np.testing.assert_array_equal(inside, ~res["fell"])
-    # reruns agree exactly; another batch size changes only float32 rounding in the policy's matmuls
+    # reruns agree exactly, and so does another batch size (route_following.MIN_FORWARD_ROWS)
     res2 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     np.testing.assert_array_equal(res["objective"], res2["objective"])
     res3 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
-    # (250 steps of contact dynamics grow that rounding: 1.1e-6 relative was seen with random weights)
-    np.testing.assert_allclose(res["objective"], res3["objective"], rtol=1e-4)
+    np.testing.assert_array_equal(res["objective"], res3["objective"])
 
 
 
@@ -123,7 +122,8 @@ def test_route_following_hands_a_preview_policy_the_point_after_its_goal():
     path = np.array([[0.5 * k, 0.0] for k in range(1, 9)] + [[4.0, 0.5 * k] for k in range(1, 5)])
     res = ec.evaluate_routes(Seeing(obs_dim=31), layout, [ec.Route((0, 0), path)], 1, success_radius=0.3,
                              progress=False)
-    assert res["objective"].shape == (1, 1) and all(o.shape == (1, 31) for o in seen)
+    # one episode: its observation, padded to the forward pass's least rows (route_following.MIN_FORWARD_ROWS)
+    assert res["objective"].shape == (1, 1) and all(o.shape == (4, 31) and (o == o[0]).all() for o in seen)
     # standing at the start, the goal is 2 m on (the look-ahead) and the preview 1 m past it
     np.testing.assert_allclose(seen[0][0, :2], [2.0, 0.0], atol=0.05)
     np.testing.assert_allclose(seen[0][0, 29:] - seen[0][0, :2],

@@ -27,10 +27,14 @@ def test_dependencies_are_the_pinned_requirements():
     lines = [ln.split("#")[0].strip() for ln in (ROOT / "requirements.txt").read_text().splitlines()]
     required = {_name(ln): ln.replace(" ", "") for ln in lines if ln}
     declared = {_name(d): d.replace(" ", "") for d in PROJECT["project"]["dependencies"]}
-    test_extra = {_name(d) for d in PROJECT["project"]["optional-dependencies"]["test"]}
+    extras = PROJECT["project"]["optional-dependencies"]
+    test_extra = {_name(d) for d in extras["test"]}
+    ray_extra = {_name(d): d.replace(" ", "") for d in extras["ray"]}
     assert declared["torch"] == "torch==2.13.0"
-    assert {n: s for n, s in required.items() if n not in test_extra} == declared
+    assert {n: s for n, s in required.items() if n not in test_extra | set(ray_extra)} == declared
     assert "pytest" in test_extra and "hypothesis" in test_extra
+    # the [ray] extra is installed for the tests too, pinned alike
+    assert ray_extra == {"ray": "ray==2.60.0"} and required["ray"] == ray_extra["ray"]
 
 
 def test_a_bench_tool_runs_from_another_directory(tmp_path):
