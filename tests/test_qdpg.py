@@ -132,13 +132,15 @@ def test_q1_shared_obs_equals_the_critic_on_every_policy_s_pairs():
     torch.testing.assert_close(td3.critic.q1_shared_obs(obs, act), q1)
 
 
-def test_pg_variation_raises_q_on_a_fixed_critic_and_its_threads_change_nothing():
+def test_pg_variation_raises_q_on_a_fixed_critic_and_its_threads_change_nothing(monkeypatch):
+    import baselines.pga_me
     pol = MLPPolicies(hidden=(16, 16))
     buf = _buffer()
     parents = pol.init(5, np.random.default_rng(2))
     moved = []
-    for threads in (1, 2):
-        torch.manual_seed(0)                 # the same critic both times
+    for threads, group in ((1, 64), (2, 64), (1, 2)):
+        monkeypatch.setattr(baselines.pga_me, "PG_GROUP", group)
+        torch.manual_seed(0)                 # the same critic each time
         td3 = TD3(pol, Args(critic_hidden=(32, 32), pg_steps=20, pg_batch=64, pg_lr=1e-2), np.random.default_rng(0))
         critic0 = {k: v.clone() for k, v in td3.critic.state_dict().items()}
         moved.append(td3.pg_variation(parents.copy(), buf, threads))
@@ -146,6 +148,7 @@ def test_pg_variation_raises_q_on_a_fixed_critic_and_its_threads_change_nothing(
             assert torch.equal(v, critic0[k]), k        # the critic is not trained by the variation
         assert all(p.requires_grad for p in td3.critic.parameters())
     np.testing.assert_array_equal(moved[0], moved[1])   # two groups in two threads = one batch
+    np.testing.assert_array_equal(moved[0], moved[2])   # three groups, one after the other: the same
     obs = buf.data["obs"][:500]
 
     def q(params):
