@@ -48,3 +48,10 @@ def test_a_run_made_before_the_defaults_changed_resumes_with_its_own_settings(tm
     resumed = json.loads(args_file.read_text())
     assert (resumed["critic_steps"], resumed["batch_size"], resumed["activation"], resumed["total_env_steps"]) == (
         4, 8, "tanh", 1400)
+
+
+def test_a_damaged_arguments_file_is_refused_in_one_line(tmp_path):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "args.json").write_text("{not json")
+    r = _cli("baselines/pga_me.py", "--runs-dir", str(tmp_path), "--run-name", "run", "--resume")
+    assert r.returncode == 2 and "args.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1
