@@ -15,11 +15,13 @@ import pytest
 import ray
 import torch
 
+import dijkstra_planner as dp
 import eval_corrected as ec
 import route_following as rf
 from baselines.elites import MLPPolicies, save_archive
 from envs import UserError, load_layout
-from ray_executor import RayExecutor
+from envs.validation import check_args
+from ray_executor import RAY_OPTION_RANGES, RayExecutor
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ("objective", "final_xy", "fell", "flipped", "arrival", "flip_step", "final_z")
@@ -142,10 +144,24 @@ def test_a_killed_worker_s_blocks_run_elsewhere_once(executor, maze, local, tmp_
     same(run(maze, 2, batch=1, journal=journal, resume=True), local["maze"])
 
 
+def test_the_planner_s_route_walks_on_ray_are_its_local_walks(executor, tmp_path):
+    """`walk_frame_routes` (the planner's --route-trials) of two plans, walked in two frames."""
+    from planner.route_choice import walk_frame_routes
+    opened = ec.open_plan(str(maze_plan(tmp_path, cells=4, episode_length=30)))
+    cells = opened.plan["cells"]
+    plans = {"r0": cells, "mr90": [dict(c, frame="mr90") for c in cells]}
+    here, steps = walk_frame_routes(opened.agent, opened.layout, plans, 2, 0.3, progress=False)
+    there, ray_steps = walk_frame_routes(opened.agent, opened.layout, plans, 2, 0.3, progress=False, executor=executor)
+    assert ray_steps == steps > 0 and here.keys() == there.keys()
+    for label in plans:
+        for stat, values in here[label].items():
+            np.testing.assert_array_equal(values, there[label][stat], err_msg=f"{label} {stat}")
+
+
 def test_a_killed_driver_resumes_on_ray_and_nothing_imports_ray_without_it(executor, tmp_path):
     """The evaluator run here (`-X importtime` lists every module it imported: no Ray), then on the
     module's Ray instance, by its address, killed after two blocks and run again with --resume."""
-    plan = maze_plan(tmp_path, cells=8, episode_length=150)
+    plan = maze_plan(tmp_path, cells=6, episode_length=100)
     common = ["eval_corrected.py", "--plan", str(plan), "--recipe", "maze", "--num-evals", "3", "--batch", "2", "--nthread", "1",
               "--figures", str(tmp_path)]
     local = subprocess.run([sys.executable, "-X", "importtime", *common, "--out", str(tmp_path / "local.json"),
@@ -170,7 +186,7 @@ def test_a_killed_driver_resumes_on_ray_and_nothing_imports_ray_without_it(execu
     driver.send_signal(signal.SIGKILL)
     assert driver.wait(timeout=30) == -signal.SIGKILL, log.read_text()[-2000:]
     held = len(journal.read_text().splitlines()) - 1
-    assert 2 <= held < 12 and not (tmp_path / "ray.npz").exists()
+    assert 2 <= held < 9 and not (tmp_path / "ray.npz").exists()
     again = subprocess.run([sys.executable, *on_ray, "--resume"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-2000:]
     row = json.loads((tmp_path / "ray.json").read_text())["ant_maze"][ec.METHOD]
@@ -180,11 +196,11 @@ def test_a_killed_driver_resumes_on_ray_and_nothing_imports_ray_without_it(execu
             np.testing.assert_array_equal(a[k], b[k], err_msg=k)
 
 
-def test_ray_options_are_checked(executor, tmp_path):
+def test_ray_options_are_checked(executor):
     with pytest.raises(UserError, match="the Ray cluster has 2 CPUs"):
         RayExecutor("local", 3)
     with pytest.raises(UserError, match="--ray-workers must be"):
         RayExecutor("local", 0)
-    r = subprocess.run([sys.executable, "eval_corrected.py", "--ray", "local", "--ray-workers", "0",
-                        "--out", str(tmp_path / "m.json")], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith("error: --ray-workers must be")
+    for script in (ec, dp):
+        with pytest.raises(UserError, match="--ray-workers must be at least 1, got 0"):
+            check_args(script.parse_args(["--ray", "local", "--ray-workers", "0"]), ranges=RAY_OPTION_RANGES)
