@@ -65,7 +65,7 @@ class RayExecutor:
         if self.owned:
             try:
                 if address == "local":
-                    ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False)
+                    ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False)
                 else:
                     ray.init(address=address)
             except (ConnectionError, ValueError, RuntimeError) as e:
