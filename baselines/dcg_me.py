@@ -19,8 +19,9 @@ Each iteration (after the first, which evaluates `init_batch` random networks):
    the actor takes a step on -Q1(s | d', pi(s | d')) against the critic before that step's update;
 3. offspring: `batch_size - num_pg` from the IsoLineEmitter (iso sigma 0.005, line sigma 0.05) and
    `num_pg` elites drawn uniformly, each moved by `pg_steps` Adam steps (a fresh Adam each) on
-   -Q1(s | d_elite, pi_theta(s)), d_elite = that elite's own descriptor: all of them at once, one
-   batched forward and backward per step;
+   -Q1(s | d_elite, pi_theta(s)), d_elite = that elite's own descriptor, on a minibatch per step
+   shared by all of them: one batched forward and backward per step for each group of at most 64
+   (`baselines.pga_me.PG_GROUP`), the groups in parallel threads (`--grad-threads`);
 4. the offspring are evaluated together, their transitions stored with d = d' = their final
    descriptor (weight 1), and inserted into the archive.
 This is the order of the reference (emit, evaluate, insert, roll out the actor, train), cut at
@@ -71,6 +72,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -82,6 +84,7 @@ import torch.nn as nn
 from safetensors.torch import save_file
 
 from baselines.elites import ARCHIVE_FORMAT, POLICY_OBS_DIM, MLPPolicies, QDArgs, QDRun, parse_qd_args
+from baselines.pga_me import PG_GROUP, run_threads
 from envs import ACT_DIM, Layout, UserError, run_cli
 from envs.validation import check_args
 from policy import atomic_write
@@ -133,6 +136,8 @@ class Args(QDArgs):
     """critic steps per iteration"""
     pg_steps: int = 150
     """policy-gradient steps per offspring"""
+    grad_threads: int | None = None
+    """threads the policy-gradient steps are split over (`run_threads`); default: one per core"""
     lengthscale: float = 0.48
     """l of the reward weight exp(-||d - d'|| / l), descriptors scaled to [-1, 1]"""
     descriptor_sigma: float = 0.0004
@@ -248,6 +253,16 @@ class DCCritic(nn.Module):
         """Q1 alone: what the actor and the PG variation climb."""
         return self.q1(torch.cat([obs, desc_prime, action], dim=-1)).squeeze(-1)
 
+    def first_shared(self, obs: torch.Tensor, desc_prime: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """Q1 (P, B) of P policies' actions (P, B, 8) in the states obs (B, 29) they share, policy p
+        under its own target desc_prime[p] (P, 2): the first layer's state part is computed once for
+        all P, its descriptor part once per policy (the PG step's critic pass)."""
+        first = self.q1[0]
+        w = first.weight
+        w_obs, w_desc, w_act = w[:, :POLICY_OBS_DIM], w[:, POLICY_OBS_DIM:POLICY_OBS_DIM + DESC_DIM], w[:, POLICY_OBS_DIM + DESC_DIM:]
+        h = torch.addmm(first.bias, obs, w_obs.t()) + (desc_prime @ w_desc.t())[:, None, :] + action @ w_act.t()
+        return self.q1[1:](h).squeeze(-1)
+
 
 def actor_network(hidden: tuple[int, ...]) -> MLPPolicies:
     """The actor's layout: an MLPPolicies vector whose input is [obs (29), d' (2)]."""
@@ -355,29 +370,45 @@ class DCGLearner:
         return {"loss/critic": float(np.mean(losses_c)) if losses_c else 0.0,
                 "loss/actor": float(np.mean(losses_a)) if losses_a else 0.0}
 
-    def pg_variation(self, parents: np.ndarray, parent_desc: np.ndarray, buffer: DCReplayBuffer) -> np.ndarray:
+    def pg_variation(self, parents: np.ndarray, parent_desc: np.ndarray, buffer: DCReplayBuffer,
+                     threads: int | None = 1) -> np.ndarray:
         """`pg_steps` Adam steps of every parent (P, D) on -Q1(s | d_parent, pi(s)), d_parent
-        (P, 2, scaled) its own descriptor; all parents at once (Adam is per parameter, so one Adam over
-        the stack equals one per parent), each step's minibatch shared by all."""
+        (P, 2, scaled) its own descriptor, each step's minibatch shared by all parents. The parents
+        move in groups of at most PG_GROUP, at least `threads` of them, in parallel (`run_threads`),
+        each group's step one batched pass; Adam is per parameter, so neither the groups nor the
+        parents within one affect each other."""
         a = self.args
-        params = nn.Parameter(torch.tensor(np.asarray(parents, dtype=np.float32)))   # a copy: parents stay
-        P = len(params)
-        opt = torch.optim.Adam([params], lr=a.pg_lr)
-        desc = torch.as_tensor(np.asarray(parent_desc), dtype=torch.float32)[:, None, :].expand(P, a.pg_batch, DESC_DIM)
+        parents = torch.as_tensor(np.asarray(parents, dtype=np.float32))
+        desc = torch.as_tensor(np.asarray(parent_desc), dtype=torch.float32).reshape(-1, DESC_DIM)
+        if not len(parents):
+            return parents.numpy()
+        # every step's states drawn at once, so that the groups need not wait for each other
+        obs = buffer.sample(a.pg_steps * a.pg_batch, self.gen, ["obs"])["obs"].reshape(a.pg_steps, a.pg_batch, -1)
+        threads = threads or len(os.sched_getaffinity(0))
+        n_groups = min(len(parents), max(threads, -(-len(parents) // PG_GROUP)))
+        groups = zip(torch.tensor_split(parents, n_groups), torch.tensor_split(desc, n_groups))
         for p in self.critic.parameters():
             p.requires_grad_(False)
         try:
-            for _ in range(a.pg_steps):
-                obs = buffer.sample(a.pg_batch, self.gen, ["obs"])["obs"][None].expand(P, -1, -1)
-                # sum over parents of each one's mean: parent p's gradient is that of its own loss
-                loss = -self.critic.first(obs, desc, self.policies.forward(params, obs)).mean(dim=1).sum()
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+            moved = run_threads([lambda g=g, d=d: self._pg_steps(g, d, obs) for g, d in groups], threads)
         finally:
             for p in self.critic.parameters():
                 p.requires_grad_(True)
-        return params.detach().numpy()
+        return torch.cat(moved).numpy()
+
+    def _pg_steps(self, start: torch.Tensor, desc: torch.Tensor, obs: torch.Tensor) -> torch.Tensor:
+        """The PG steps of one group of policies (G, D) under their targets desc (G, 2) on the states
+        obs (pg_steps, B, 29)."""
+        params = nn.Parameter(start.clone())   # its own storage: the groups are views of one tensor
+        opt = torch.optim.Adam([params], lr=self.args.pg_lr)
+        for states in obs:
+            act = self.policies.forward(params, states.expand(len(params), -1, -1))
+            # sum over policies of each one's mean: the gradient of policy p is that of its own loss
+            loss = -self.critic.first_shared(states, desc, act).mean(dim=1).sum()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        return params.detach()
 
     def state(self) -> dict:
         return {"critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
@@ -471,7 +502,7 @@ def main() -> None:
             t2 = time.time()
             parents = run.archive.sample_elites(args.num_pg)
             offspring = np.concatenate([run.emitter.ask(), learner.pg_variation(
-                parents["solution"], scale_descriptors(layout, parents["measures"]), buffer)])
+                parents["solution"], scale_descriptors(layout, parents["measures"]), buffer, args.grad_threads)])
             t3 = time.time()
             extra.update({"actor/distance_to_target": float(np.linalg.norm(actor_res["descriptor"] - targets, axis=1).mean()),
                           "actor/fitness": float(actor_res["fitness"].mean()), "actor/env_steps": int(actor_res["env_steps"]),

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 import eval_corrected
+from baselines import dcg_me
 from baselines.dcg_me import (Args, ConditionedActor, DCCritic, DCGLearner, DCGRun, DCReplayBuffer, actor_network,
                               critic_loss, episode_lengths, fold_actor, label_transitions, scale_descriptors,
                               similarity, td3_targets)
@@ -120,6 +121,9 @@ class _TargetCritic(torch.nn.Module):
     def first(self, obs, desc_prime, action):
         return -((action - 0.6 * torch.cat([desc_prime] * 4, dim=-1)) ** 2).sum(-1)
 
+    def first_shared(self, obs, desc_prime, action):     # states (B, 29) shared, targets (P, 2)
+        return self.first(obs, desc_prime[:, None, :], action)
+
 
 def test_pg_variation_climbs_the_critic_toward_each_parents_own_descriptor():
     pol = MLPPolicies(hidden=(16, 16), activation="relu")
@@ -150,6 +154,28 @@ def test_pg_variation_climbs_the_critic_toward_each_parents_own_descriptor():
     own, swapped = q(learner.critic, children, descs), q(learner.critic, children, descs[[1, 0, 3, 2]])
     assert (own > q(learner.critic, parents, descs)).all() and (own > swapped).all()
     np.testing.assert_array_equal(parents, before)           # the parents are left as they were
+
+
+def test_pg_offspring_in_groups_and_threads_move_as_in_one_pass(monkeypatch):
+    pol = MLPPolicies(hidden=(16, 16), activation="relu")
+    learner = DCGLearner(pol, Args(pg_steps=5, pg_batch=16, actor_hidden=(8,), critic_hidden=(16, 16)))
+    rng = np.random.default_rng(1)
+    buf = DCReplayBuffer(300)
+    buf.add({"obs": rng.normal(size=(300, 29)), "action": rng.uniform(-1, 1, (300, 8)), "reward": np.zeros(300),
+             "next_obs": rng.normal(size=(300, 29)), "terminated": np.zeros(300), "truncated": np.zeros(300),
+             "desc": np.zeros((300, 2)), "desc_prime": np.zeros((300, 2))})
+    # the critic's pass with the shared states' first layer computed once equals the plain one
+    obs, desc, act = torch.randn(7, 29), torch.randn(3, 2), torch.rand(3, 7, 8)
+    torch.testing.assert_close(learner.critic.first_shared(obs, desc, act),
+                               learner.critic.first(obs[None].expand(3, -1, -1), desc[:, None].expand(3, 7, 2), act))
+    parents, descs = pol.init(5, rng), rng.uniform(-1, 1, (5, 2))
+    gen = learner.gen.get_state()
+    one = learner.pg_variation(parents, descs, buf, threads=1)
+    monkeypatch.setattr(dcg_me, "PG_GROUP", 2)          # 3 groups of at most 2, on 2 threads
+    learner.gen.set_state(gen)
+    grouped = learner.pg_variation(parents, descs, buf, threads=2)
+    np.testing.assert_allclose(grouped, one, rtol=1e-4, atol=1e-6)
+    assert not np.allclose(one, parents)
 
 
 def test_folded_policies_act_as_the_conditioned_actor(tiny_layout):
