@@ -40,6 +40,9 @@ reproduce: $(STAMP)
 	$(BIN)/python dijkstra_planner.py --env ant_maze --recipe maze --out results/plan_ant_maze.json   # one frame; rows and columns rather than diagonals, turns priced, one hazard round (planner/recipes.py)
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_trap.json --out results/corrected_metrics.json --episodes-out results/corrected_episodes_ant_trap.npz
 	$(BIN)/python eval_corrected.py --plan results/plan_ant_maze.json --out results/corrected_metrics.json --num-evals 50 --recipe maze --episodes-out results/corrected_episodes_ant_maze.npz   # 2-2.5 h on 2 cores; stopped, the same line with --resume goes on from its journal. An ant standing still on its way for 2 s acts with the policy's samples until it moves; a cell whose centre is within 0.75 m of a wall is held at its point 0.75 m off it
+	$(BIN)/python dijkstra_planner.py --env ant_trap --recipe paper --out results/plan_ant_trap_paper.json   # the paper's rule, each probe within T
+	$(BIN)/python dijkstra_planner.py --env ant_trap --recipe paper_episode --out results/plan_ant_trap_paper_episode.json   # the paper's rule, the whole path within the episode
+	for r in paper paper_episode; do $(BIN)/python eval_corrected.py --plan results/plan_ant_trap_$$r.json --out results/corrected_metrics.json --figures runs; done
 	$(BIN)/python report.py
 
 # the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 1 h on 2 cores)

@@ -48,6 +48,10 @@ METHOD = "GCRL + Dijkstra"
 # The same episodes scored over the cells the planner's own walks got into (`dijkstra_planner.py
 # --route-trials`): the archive the planner can vouch for within one episode.
 WALKED_METHOD = "GCRL + Dijkstra, walked cells"
+# The rows of plans made with the paper's rule, by recipe (planner/recipes.py), and the tag of their files;
+# a plan of any other recipe is the full recipe's row, METHOD.
+PAPER_RULE_METHODS = {"paper": ("GCRL + Dijkstra, paper's rule", "paper"),
+                      "paper_episode": ("GCRL + Dijkstra, paper's rule, path within the episode", "paper_episode")}
 PAPER_TABLE = {  # the paper's Table 1 (Brax), for reference: (QD 1e5, coverage %, best, DEM)
     "ant_trap": {"GCRL + Dijkstra": (4.48, 42.93, 1090, 0.39), "DCG-ME (Archive)": (3.43, 39.14, 1007, 3.54),
                  "DCG-ME (Policy)": (1.43, 20.41, 871, 16.57), "PGA-ME": (1.57, 22.11, 1007, 14.72),
@@ -264,7 +268,9 @@ def write_table(metrics_json: dict, path: Path) -> None:
                       else f"plan `{m['plan']}`, checkpoint `{m['ckpt']}`")
             notes.append(f"- {env}, {method}: {m['num_evals']} evaluations per cell ({m['aggregate']}), "
                          f"{m['evaluated_cells']} cells evaluated, episode length {m['episode_length']}, "
-                         f"{source}, {m['wall_time_s']:.0f} s"
+                         f"{source}, evaluator seed {m.get('seed', 0)}, "
+                         + (f"{m['env_steps'] / 1e6:.1f}M env steps, " if "env_steps" in m else "")
+                         + f"{m['wall_time_s']:.0f} s"
                          + (f" ({m['resumed_episodes']:,} episodes read back from a journal)"
                             if m.get("resumed_episodes") else "") + "."
                          + (f" An ant standing still on its way for {m['stall_steps']} steps acted with the policy's "
@@ -298,7 +304,8 @@ def plan_units(args: Args):
     controller = RouteController(p.agent, routes, pass_radius, lookahead, args.route_actions,
                                  args.hold_radius, args.stall_steps)
     tolerances = Counter(f"{r.corner_tolerance:g}" for r in routes)
-    return (METHOD, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
+    method = PAPER_RULE_METHODS.get(p.plan.get("recipe"), (METHOD,))[0]
+    return (method, p.layout, controller, [r.cell for r in routes], targets, p.success_radius,
             {"plan": args.plan, "ckpt": p.ckpt, "follow": follow_rule_name(args, p.plan), "lookahead": lookahead,
              "pass_radius": pass_radius,
              "corner_tolerance": dict(sorted(tolerances.items())), "route_actions": args.route_actions,
@@ -387,6 +394,14 @@ def parse_args(argv: list[str] | None = None) -> Args:
     return tyro.cli(Args, args=argv, default=defaults)
 
 
+def row_tag(layout: Layout, method: str) -> str:
+    """The name of a row's journal and heatmaps: the layout's, then the row's unless it is METHOD's."""
+    paper_rule = {m: tag for m, tag in PAPER_RULE_METHODS.values()}
+    if method == METHOD:
+        return layout.name
+    return f"{layout.name}_{paper_rule.get(method) or method.lower().replace('-', '_')}"
+
+
 def main() -> None:
     args = check_args(parse_args(), ranges=RAY_OPTION_RANGES)
     torch.set_num_threads(1)   # the sims' threads fill the cores; small matmuls need no OpenMP team
@@ -396,7 +411,7 @@ def main() -> None:
         archive_units(args) if args.archive else plan_units(args))
     if args.env is not None and load_layout(args.env) != layout:
         raise UserError(f"'{args.archive or args.plan}' was made for layout '{layout.name}', not for --env {args.env}")
-    tag = layout.name if method == METHOD else f"{layout.name}_{method.lower().replace('-', '_')}"
+    tag = row_tag(layout, method)
     journal = Path(args.journal or Path(args.out).with_name(f"{Path(args.out).stem}.{tag}.journal.jsonl"))
     if args.resume and not journal.exists():
         raise UserError(f"--resume: no journal at {journal}")
@@ -420,7 +435,8 @@ def main() -> None:
     wall = time.time() - t0
     metrics, archive, dem_grid = corrected_metrics(layout, cells, res, args.aggregate)
     common = {"num_evals": args.num_evals, "aggregate": args.aggregate, "episode_length": layout.episode_length,
-              **source, "wall_time_s": wall, "reset_noise": "independent",
+              **source, "seed": args.seed, "env_steps": int(res["env_steps"]), "wall_time_s": wall,
+              "reset_noise": "independent",
               **({"ray_workers": executor.workers} if executor is not None else {}),
               **({"resumed_episodes": res["replayed_episodes"]} if res["replayed_episodes"] else {})}
     row = {**metrics, **common}

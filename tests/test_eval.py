@@ -625,3 +625,20 @@ def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table
     r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes",
              "results/corrected_episodes_ant_maze.npz", "--out", str(tmp_path / "g.json"))
     assert r.returncode != 0 and "Traceback" not in r.stderr and "reached cells of" in r.stderr
+
+
+def test_a_plan_of_the_papers_rule_is_its_own_row_with_its_seed(tmp_path):
+    """A plan made with `--recipe paper` or `paper_episode` is scored into a row of its own (and files of
+    its own), beside the full recipe's; every row records the evaluator's seed and env steps."""
+    plan = json.loads((ROOT / "results/plan_ant_trap.json").read_text())
+    for recipe, tag in (("paper", "ant_trap_paper"), ("paper_episode", "ant_trap_paper_episode"), ("trap", "ant_trap")):
+        (tmp_path / f"{recipe}.json").write_text(json.dumps(dict(plan, recipe=recipe)))
+        method = ec.plan_units(ec.parse_args(["--plan", str(tmp_path / f"{recipe}.json")]))[0]
+        assert ec.row_tag(load_layout("ant_trap"), method) == tag
+        assert (method == ec.METHOD) == (recipe == "trap")
+    row = {"num_evals": 1, "aggregate": "mean", "evaluated_cells": 1, "episode_length": 250, "plan": "p", "ckpt": "c",
+           "wall_time_s": 1.0, "seed": 100, "env_steps": 2_500_000, "qd_score": 1.0, "coverage": 0.1, "best": 1.0,
+           "dem": 0.5}
+    ec.write_table({"ant_trap": {ec.PAPER_RULE_METHODS["paper"][0]: row}}, tmp_path / "t.md")
+    text = (tmp_path / "t.md").read_text()
+    assert "| GCRL + Dijkstra, paper's rule (ours, MuJoCo) |" in text and "evaluator seed 100, 2.5M env steps" in text
