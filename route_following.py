@@ -14,6 +14,7 @@ Both the planner (its route walks) and the evaluator (`eval_corrected.py`) impor
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,7 +233,7 @@ def one_torch_thread():
         torch.set_num_threads(threads)
 
 
-def _run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]]) -> dict:
+def _run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]], parts: int = 2) -> dict:
     controller, layout, targets, radius = job.controller, job.layout, job.targets, job.success_radius
     units = np.array([u for u, _ in chunk])
     idx = np.arange(len(chunk))
@@ -244,11 +245,12 @@ def _run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]])
     arrived = np.full(len(chunk), -1)
     upturned = np.full(len(chunk), -1)
     env_steps = 0
-    for t in range(1, layout.episode_length + 1):
-        a = np.flatnonzero(alive)
-        if not len(a):
-            break
-        obs, _, term, _, info = sims.step(controller.act(sims, a), a)
+
+    def receive(step) -> None:
+        """The bookkeeping of one part's step `t` once its physics has run."""
+        nonlocal env_steps
+        t, a, future = step
+        obs, _, term, _, info = future.result()
         env_steps += len(a)
         ret[a] += info["task_reward"]
         alive[a[term]] = False
@@ -257,6 +259,26 @@ def _run_block(job: EpisodeJob, sims: AntGoalSims, chunk: list[tuple[int, int]])
         arrived[first] = t
         down = a[torso_up(obs[:, 3:7]) < 0.0]     # obs: goal offset (2), then qpos[2:]: z, quaternion
         upturned[down[upturned[down] < 0]] = t
+
+    # The parts take turns: while one part's physics runs on the worker thread (MuJoCo releases the
+    # GIL), the controller and the policy act for the other. Every episode's numbers are those of
+    # stepping all of them at once: an episode's actions depend on its own state and RNG alone.
+    rows = np.array_split(idx, parts if len(idx) >= parts * MIN_FORWARD_ROWS else 1)
+    pending = [None] * len(rows)
+    with ThreadPoolExecutor(max_workers=1) as physics:
+        for t in range(1, layout.episode_length + 1):
+            for p, part in enumerate(rows):
+                if pending[p] is not None:
+                    receive(pending[p])
+                    pending[p] = None
+                a = part[alive[part]]
+                if len(a):
+                    pending[p] = (t, a, physics.submit(sims.step, controller.act(sims, a), a))
+            if all(step is None for step in pending):
+                break
+        for step in pending:
+            if step is not None:
+                receive(step)
     xy = layout.clip_to_bounds(sims.xy(idx))
     qpos = sims.qpos(idx)
     return {"objective": ret, "final_xy": xy, "fell": ~alive, "arrival": arrived,

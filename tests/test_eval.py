@@ -12,7 +12,7 @@ import torch
 import eval_corrected as ec
 from envs import UserError, load_layout
 from envs.reward import torso_up
-from policy import Agent, save_policy
+from policy import Agent, load_policy, save_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -642,3 +642,29 @@ def test_a_plan_of_the_papers_rule_is_its_own_row_with_its_seed(tmp_path):
     ec.write_table({"ant_trap": {ec.PAPER_RULE_METHODS["paper"][0]: row}}, tmp_path / "t.md")
     text = (tmp_path / "t.md").read_text()
     assert "| GCRL + Dijkstra, paper's rule (ours, MuJoCo) |" in text and "evaluator seed 100, 2.5M env steps" in text
+
+
+@pytest.mark.parametrize("route_actions", ["mean", "sample"])
+def test_a_block_stepped_in_two_parts_in_turn_equals_one_part(route_actions):
+    """`route_following._run_block` steps its episodes in two parts that take turns (one's physics runs
+    while the policy acts for the other): every result equals stepping all of them at once, with falls,
+    arrivals and sampled actions among them."""
+    import route_following as rf
+    layout = load_layout("ant_trap")
+    agent, _ = load_policy("results/policy.safetensors")
+    agent.actor_logstd.data[:] = 0.0           # samples of std 1: some ants fall, the rest arrive
+    cells = [(0, 16), (1, 16), (2, 16), (1, 17), (2, 15), (3, 16)]
+    routes = [ec.Route(c, np.array([layout.start, layout.cell_center(c)])) for c in cells]
+    ctl = ec.RouteController(agent, routes, 0.5, 2.0, route_actions)
+    targets = np.array([r.waypoints[-1] for r in routes])
+    job = rf.EpisodeJob(ctl, layout, targets, 0.5, 3, 18)
+    chunk = [(u, k) for u in range(len(routes)) for k in range(3)]
+    one, two = ({}, {})
+    for parts, out in ((1, one), (2, two)):
+        sims = job.make_sims(1)
+        with rf.one_torch_thread():           # as run_block runs it
+            out.update(rf._run_block(job, sims, chunk, parts=parts))
+        sims.close()
+    assert (one["arrival"] >= 0).any() and (route_actions == "mean" or one["fell"].any())
+    for key in one:
+        np.testing.assert_array_equal(np.asarray(one[key]), np.asarray(two[key]), err_msg=key)
