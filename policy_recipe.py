@@ -93,8 +93,6 @@ def commands(args: Args) -> list[tuple[Stage, Path, list[str]]]:
 
 def main() -> None:
     args = check_args(tyro.cli(Args, description=__doc__.split("\n\n")[0]))
-    if not args.scale > 0:
-        raise UserError(f"--scale must be above 0, got {args.scale}")
     for stage, run, cmd in commands(args):
         done = finished(run / "policy.safetensors")
         print(f"[{stage.name}] {'done' if done else 'to train'}: python {shlex.join(cmd)}", flush=True)

@@ -164,7 +164,8 @@ OPTION_RANGES: dict[str, Range] = {
     "offsets": DISTANCE0, "leg": DISTANCE, "legs": COUNT, "spacing": DISTANCE, "straight": DISTANCE0,
     "tolerance": DISTANCE0, "stall_move": DISTANCE0, "turn_degrees": Range(0, 180), "turn_window": DISTANCE0,
     "min_clearance": Range(high=1e3, infinite=True), "ours_iterations": COUNT, "physics_seconds": Range(0, 1e5, low_open=True),
-    "sb3_steps": COUNT, "repeats": Range(1, 1000, integer=True), "sizes": SIMS,
+    "sb3_steps": COUNT, "repeats": Range(1, 1000, integer=True), "sizes": SIMS, "waypoints": COUNT,
+    "scale": Range(0, 1e3, low_open=True),     # policy_recipe.py: the stages' env steps multiplied by it
 }
 
 
