@@ -21,6 +21,7 @@ the same episodes, seeds, objective, descriptor and archive code.
 from __future__ import annotations
 
 import json
+import re
 import sys
 import time
 from collections import Counter
@@ -399,7 +400,7 @@ def row_tag(layout: Layout, method: str) -> str:
     paper_rule = {m: tag for m, tag in PAPER_RULE_METHODS.values()}
     if method == METHOD:
         return layout.name
-    return f"{layout.name}_{paper_rule.get(method) or method.lower().replace('-', '_')}"
+    return f"{layout.name}_{paper_rule.get(method) or re.sub(r'[^a-z0-9]+', '_', method.lower()).strip('_')}"
 
 
 def main() -> None:

@@ -668,3 +668,11 @@ def test_a_block_stepped_in_two_parts_in_turn_equals_one_part(route_actions):
     assert (one["arrival"] >= 0).any() and (route_actions == "mean" or one["fell"].any())
     for key in one:
         np.testing.assert_array_equal(np.asarray(one[key]), np.asarray(two[key]), err_msg=key)
+
+
+def test_row_files_are_named_without_spaces_or_brackets():
+    layout = load_layout("ant_trap")
+    names = {m: ec.row_tag(layout, m) for m in ("MAP-Elites", "PGA-ME", "DCG-ME (Archive)", "DCG-ME (Policy)", "QDPG")}
+    assert names == {"MAP-Elites": "ant_trap_map_elites", "PGA-ME": "ant_trap_pga_me",
+                     "DCG-ME (Archive)": "ant_trap_dcg_me_archive", "DCG-ME (Policy)": "ant_trap_dcg_me_policy",
+                     "QDPG": "ant_trap_qdpg"}
