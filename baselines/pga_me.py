@@ -38,8 +38,8 @@ lab's ant runs, where it differs]:
 | policy | 128-128, ReLU hidden, tanh output (QDax's MLP) | DCG-ME repo `configs/pga_me.yaml` [QDax notebook: 256-256] |
 A run resumed with --resume keeps the settings it was started with (its args.json); runs started
 before these defaults used batch 128, 100 critic steps, 10 PG steps, a PG minibatch of 64 and tanh
-hidden layers. Each iteration's log row holds the seconds spent on gradients and on rollouts
-(time/gradient_s, time/rollout_s).
+hidden layers. Each iteration's log row holds the seconds spent on gradients (time/gradient_s, of
+which time/critic_s training the critic) and on rollouts (time/rollout_s).
 """
 from __future__ import annotations
 
@@ -330,6 +330,7 @@ def main() -> None:
             offspring = run.emitter.ask()        # the random initial networks
         else:
             extra = td3.train(buffer)
+            extra["time/critic_s"] = time.perf_counter() - t0
             parents = run.archive.sample_elites(args.num_pg - 1)["solution"]
             offspring = np.concatenate([run.emitter.ask(), td3.pg_variation(parents, buffer, args.grad_threads),
                                         td3.actor.detach().numpy()])

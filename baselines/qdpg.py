@@ -53,7 +53,8 @@ Departures: one replay buffer serves both critics (QDax keeps two with the same 
 an archive holding fewer than `novelty_neighbours` points scores over the points it has (QDax's
 would give infinity; it never happens after the first batch). Each iteration's log row holds both
 critics' losses, the novelty archive's size and how many points joined it, and the seconds spent on
-gradients and on rollouts (time/gradient_s, time/rollout_s).
+gradients (time/gradient_s, of which time/critic_s training the critics) and on rollouts
+(time/rollout_s).
 """
 from __future__ import annotations
 
@@ -215,6 +216,7 @@ def main() -> None:
                                 lambda: diversity.train(buffer, reward_fn=diversity_reward,
                                                         steps=args.diversity_critic_steps)], threads)
             extra = {"quality/" + k: v for k, v in q.items()} | {"diversity/" + k: v for k, v in d.items()}
+            extra["time/critic_s"] = time.perf_counter() - t0
             q_parents, d_parents = parents(args.num_quality_pg - 1), parents(args.num_diversity_pg - 1)
             each = max(1, threads // 2)
             q_moved, d_moved = run_threads([lambda: quality.pg_variation(q_parents, buffer, each),

@@ -190,7 +190,7 @@ def test_qdpg_tiny_run_resumes_with_its_settings_and_its_archive_is_scored(tiny_
     rows = [m for t, _, m in read_messages(tmp_path / "qd" / "metrics.mcap") if t == "qd/iteration"]
     assert [m["iteration"] for m in rows] == list(range(1, it + 1))
     assert all(0 < m["novelty/size"] <= 300 and m["time/gradient_s"] >= 0 for m in rows)
-    assert all("diversity/loss/critic" in m for m in rows[1:])
+    assert all("diversity/loss/critic" in m and 0 <= m["time/critic_s"] <= m["time/gradient_s"] for m in rows[1:])
     # the corrected evaluation scores the archive
     out = tmp_path / "cm.json"
     r = _cli("eval_corrected.py", "--archive", str(tmp_path / "qd" / "archive.safetensors"), "--num-evals", "1",
