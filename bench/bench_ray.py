@@ -1,6 +1,6 @@
 """Ray workers against the local path on the same episodes, and what that gives on 16-256 cores.
 
-    python bench/bench_ray.py [--routes 512 --evals 4 --rounds 2]       # about 4 minutes on 2 cores
+    python bench/bench_ray.py [--routes 256 --evals 4 --rounds 2]       # about 3 minutes on 2 cores
 
 The work is the evaluator's (`route_following.evaluate_routes`, the shipped trap plan's first
 `--routes` routes x `--evals`, in blocks of `--batch`), run alternately here (one process, the sims
@@ -64,14 +64,14 @@ def cost_model(per_core: dict[int, float], driver_s: float, start_s: float) -> l
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"))
-    ap.add_argument("--routes", type=int, default=512, help="the plan's first N routes")
+    ap.add_argument("--routes", type=int, default=256, help="the plan's first N routes")
     ap.add_argument("--evals", type=int, default=4)
     ap.add_argument("--batch", type=int, default=256, help="episodes per block (the evaluator's --batch)")
-    ap.add_argument("--small-batch", type=int, default=64, help="the second block size of the cost model")
+    ap.add_argument("--small-batch", type=int, default=64, help="the second block size of the cost model (0: none)")
     ap.add_argument("--rounds", type=int, default=2, help="local and Ray runs, alternately, of each")
     a = ap.parse_args()
     for flag in ("routes", "evals", "batch", "small_batch", "rounds"):
-        if getattr(a, flag) < 1:
+        if getattr(a, flag) < (0 if flag == "small_batch" else 1):
             ap.error(f"--{flag.replace('_', '-')} must be at least 1")
     import ray
     from ray_executor import RayExecutor
@@ -97,6 +97,7 @@ def main() -> None:
     warm = evaluate_routes(opened.agent, layout, routes[:2], 1, success_radius=opened.success_radius, batch=1,
                            progress=False, executor=executor)        # two blocks: starts both workers
     start_s = time.perf_counter() - t0
+    print(f"Ray started in {start_s:.1f} s", flush=True)
     rounds = []
     for _ in range(a.rounds):
         local, local_s, _ = timed(lambda: evaluate(a.batch))
@@ -105,16 +106,22 @@ def main() -> None:
             np.testing.assert_array_equal(local[k], on_ray[k], err_msg=k)
         rounds.append({"local_s": local_s, "ray_s": ray_s, "ratio": local_s / ray_s,
                        "driver_cpu_s": driver_cpu})
+        print(f"round {len(rounds)}: local {local_s:.1f} s, Ray {ray_s:.1f} s, ratio {local_s / ray_s:.3f}", flush=True)
     steps = local["env_steps"]
     episodes = len(routes) * a.evals
     blocks = math.ceil(episodes / a.batch)
-    small, small_s, small_cpu = timed(lambda: evaluate(a.small_batch, executor))
-    small_blocks = math.ceil(episodes / a.small_batch)
+    per_core = {a.batch: steps / np.mean([r["ray_s"] for r in rounds]) / 2}
+    driver_s = np.mean([r["driver_cpu_s"] for r in rounds]) / blocks
+    small_blocks, small_s = 0, None
+    if a.small_batch:
+        small, small_s, small_cpu = timed(lambda: evaluate(a.small_batch, executor))
+        small_blocks = math.ceil(episodes / a.small_batch)
+        per_core[a.small_batch] = small["env_steps"] / small_s / 2
+        driver_s = max(driver_s, small_cpu / small_blocks)
+        print(f"blocks of {a.small_batch}: Ray {small_s:.1f} s", flush=True)
     executor.close()
     ray.shutdown()
     scratch.rmdir()
-    per_core = {a.batch: steps / np.mean([r["ray_s"] for r in rounds]) / 2, a.small_batch: small["env_steps"] / small_s / 2}
-    driver_s = max(small_cpu / small_blocks, np.mean([r["driver_cpu_s"] for r in rounds]) / blocks)
     out = {"layout": layout.name, "episodes": episodes, "env_steps": steps, "episode_length": layout.episode_length,
            "batch": a.batch, "blocks": blocks, "workers": 2, "load_average_before": load_before,
            "load_average_after": os.getloadavg()[0], "cpu_count": os.cpu_count(), "rounds": rounds,
