@@ -84,7 +84,7 @@ import torch.nn as nn
 from safetensors.torch import save_file
 
 from baselines.elites import ARCHIVE_FORMAT, POLICY_OBS_DIM, MLPPolicies, QDArgs, QDRun, parse_qd_args
-from baselines.pga_me import PG_GROUP, run_threads
+from baselines.pga_me import PG_GROUP, ReplayBuffer, run_threads
 from envs import ACT_DIM, Layout, UserError, run_cli
 from envs.validation import check_args
 from policy import atomic_write
@@ -189,36 +189,11 @@ def label_transitions(res: dict, layout: Layout, targets: np.ndarray | None = No
             "terminated": terminated, "truncated": truncated, "desc": desc, "desc_prime": desc_prime}
 
 
-class DCReplayBuffer:
-    """Ring buffer of transitions (float32), each with its descriptor d, target d' and time-limit flag."""
+class DCReplayBuffer(ReplayBuffer):
+    """PGA-ME's ring buffer of transitions (float32), each also with its descriptor d, target d' and
+    time-limit flag."""
 
-    FIELDS = {"obs": POLICY_OBS_DIM, "action": ACT_DIM, "reward": 1, "next_obs": POLICY_OBS_DIM, "terminated": 1,
-              "truncated": 1, "desc": DESC_DIM, "desc_prime": DESC_DIM}
-
-    def __init__(self, capacity: int):
-        self.capacity, self.size, self.ptr = capacity, 0, 0
-        self.data = {k: torch.zeros((capacity, d)) for k, d in self.FIELDS.items()}
-
-    def add(self, batch: dict) -> None:
-        n = len(batch["obs"])
-        rows = (self.ptr + np.arange(n)) % self.capacity
-        for k in self.FIELDS:
-            self.data[k][rows] = torch.as_tensor(np.asarray(batch[k], dtype=np.float32)).reshape(n, -1)
-        self.ptr, self.size = int((self.ptr + n) % self.capacity), min(self.capacity, self.size + n)
-
-    def sample(self, n: int, gen: torch.Generator, keys=None) -> dict:
-        """n transitions drawn uniformly with replacement; only the fields `keys` if given."""
-        rows = torch.randint(self.size, (n,), generator=gen)
-        return {k: self.data[k][rows] for k in (keys or self.FIELDS)}
-
-    def state(self) -> dict:
-        return {"buffer_" + k: v[:self.size].clone() for k, v in self.data.items()} | {
-            "buffer_ptr": self.ptr, "buffer_size": self.size}
-
-    def load(self, state: dict) -> None:
-        self.size, self.ptr = int(state["buffer_size"]), int(state["buffer_ptr"])
-        for k in self.FIELDS:
-            self.data[k][:self.size] = state["buffer_" + k]
+    FIELDS = {**ReplayBuffer.FIELDS, "truncated": 1, "desc": DESC_DIM, "desc_prime": DESC_DIM}
 
 
 # --- networks ----------------------------------------------------------------------------------------
