@@ -472,7 +472,7 @@ def test_a_soup_averages_the_weights_and_refuses_other_architectures(smoke_run, 
     # a soup of one policy with itself computes its actions
     obs = torch.randn(16, source.obs_dim).numpy() * 3
     np.testing.assert_allclose(average([source, source]).act(obs), source.act(obs), atol=1e-6)
-    with pytest.raises(UserError, match="policy 1 has 29 inputs and hidden sizes \\[32, 32\\]"):
+    with pytest.raises(UserError, match="policy 1 has 29 inputs in the world frame and hidden sizes \\[32, 32\\]"):
         average([source, Agent(hidden=(32, 32))])
     with pytest.raises(UserError, match="needs as many weights"):
         average([source, other], [1])
