@@ -26,10 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"))
+    ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"), help="the plan whose routes are walked")
     ap.add_argument("--routes", type=int, default=None, help="the plan's first N routes (default: all)")
-    ap.add_argument("--evals", type=int, default=4)
-    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--evals", type=int, default=4, help="walks of each route")
+    ap.add_argument("--seconds", type=float, default=3.0, help="duration of each ceiling measurement (s)")
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "bench_eval.json"), help="JSON file to write")
     a = ap.parse_args()
     torch.set_num_threads(1)
     opened = open_plan(a.plan)
@@ -43,7 +44,7 @@ def main() -> None:
            "env_steps": res["env_steps"], "env_steps_per_s": rate, **ceil,
            "fraction_of_ceiling": rate / ceil[CEILING]}
     print(json.dumps(out, indent=2))
-    atomic_write(ROOT / "bench" / "results" / "bench_eval.json",
+    atomic_write(Path(a.out),
                  lambda tmp: Path(tmp).write_text(json.dumps(out, indent=2) + "\n"))
 
 
