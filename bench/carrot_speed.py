@@ -30,15 +30,19 @@ ROOT = Path(__file__).resolve().parents[1]
 @dataclass
 class Args:
     ckpts: tuple[str, ...] = ("results/policy.safetensors",)
+    """policy checkpoints to measure"""
     distances: tuple[float, ...] = (1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 6.0)
     """carrot distances D (m)"""
     ants: int = 128
+    """ants, each with its own random heading"""
     steps: int = 200
     """episode length (0.05 s steps); the cruise speed is measured over its second half"""
     milestone: float = 4.0
     """m along the heading whose passing step is reported (the start from rest)"""
     seed: int = 0
+    """seed of the headings and the reset noise"""
     out: str = "bench/results/carrot_speed.json"
+    """JSON file to write"""
 
 
 def carrot_run(agent, distance: float, ants: int, steps: int, seed: int,
