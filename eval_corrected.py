@@ -41,9 +41,8 @@ from envs.validation import check_args, read_text, refuse_overwrite
 from plotting import plot_heatmaps
 from policy import atomic_write, load_policy
 from ray_executor import RAY_OPTION_RANGES, open_executor
-from route_following import (FOLLOW_RULES, HOLD_RADIUS, LOOKAHEAD, PASS_RADIUS, Route, RouteController,  # noqa: F401
-                             act_in_frames, episode_seed, evaluate_routes, evaluate_units, follow_route, route_legs,
-                             route_of_cell, route_waypoints, routes_from_plan, sample_routes)
+from route_following import (FOLLOW_RULES, HOLD_RADIUS, LOOKAHEAD, PASS_RADIUS, Route, RouteController, evaluate_units,
+                             routes_from_plan)
 
 METHOD = "GCRL + Dijkstra"
 # The same episodes scored over the cells the planner's own walks got into (`dijkstra_planner.py

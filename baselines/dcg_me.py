@@ -84,7 +84,7 @@ import torch.nn as nn
 from safetensors.torch import save_file
 
 from baselines.elites import ARCHIVE_FORMAT, POLICY_OBS_DIM, MLPPolicies, QDArgs, QDRun, parse_qd_args
-from baselines.pga_me import PG_GROUP, ReplayBuffer, run_threads
+from baselines.pga_me import PG_GROUP, ReplayBuffer, TD3State, run_threads
 from envs import ACT_DIM, Layout, UserError, run_cli
 from envs.validation import check_args
 from policy import atomic_write
@@ -290,7 +290,7 @@ def critic_loss(critic: DCCritic, batch: dict, target: torch.Tensor) -> torch.Te
     return (((q1 - target) * keep) ** 2).mean() + (((q2 - target) * keep) ** 2).mean()
 
 
-class DCGLearner:
+class DCGLearner(TD3State):
     """The descriptor-conditioned twin critic and actor, their targets and optimisers; the PG variation."""
 
     def __init__(self, policies: MLPPolicies, args: Args):
@@ -384,23 +384,6 @@ class DCGLearner:
             loss.backward()
             opt.step()
         return params.detach()
-
-    def state(self) -> dict:
-        return {"critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
-                "actor": self.actor.detach().clone(), "actor_target": self.actor_target.clone(),
-                "critic_opt": self.critic_opt.state_dict(), "actor_opt": self.actor_opt.state_dict(),
-                "td3_steps": self.steps, "td3_gen": self.gen.get_state()}
-
-    def load(self, s: dict) -> None:
-        self.critic.load_state_dict(s["critic"])
-        self.critic_target.load_state_dict(s["critic_target"])
-        with torch.no_grad():
-            self.actor.copy_(s["actor"])
-        self.actor_target = s["actor_target"].clone()
-        self.critic_opt.load_state_dict(s["critic_opt"])
-        self.actor_opt.load_state_dict(s["actor_opt"])
-        self.steps = int(s["td3_steps"])
-        self.gen.set_state(s["td3_gen"])
 
 
 # --- the run: two archives ---------------------------------------------------------------------------

@@ -186,7 +186,29 @@ def run_threads(tasks: list, threads: int | None) -> list:
         return list(pool.map(lambda task: task(), tasks))
 
 
-class TD3:
+class TD3State:
+    """What a TD3 learner saves for `--resume`: its critic and actor, their targets and optimisers, its step
+    count and generator (the attributes `TD3.__init__` sets; DCG-ME's learner has the same ones)."""
+
+    def state(self) -> dict:
+        return {"critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
+                "actor": self.actor.detach().clone(), "actor_target": self.actor_target.clone(),
+                "critic_opt": self.critic_opt.state_dict(), "actor_opt": self.actor_opt.state_dict(),
+                "td3_steps": self.steps, "td3_gen": self.gen.get_state()}
+
+    def load(self, s: dict) -> None:
+        self.critic.load_state_dict(s["critic"])
+        self.critic_target.load_state_dict(s["critic_target"])
+        with torch.no_grad():
+            self.actor.copy_(s["actor"])
+        self.actor_target = s["actor_target"].clone()
+        self.critic_opt.load_state_dict(s["critic_opt"])
+        self.actor_opt.load_state_dict(s["actor_opt"])
+        self.steps = int(s["td3_steps"])
+        self.gen.set_state(s["td3_gen"])
+
+
+class TD3(TD3State):
     """The twin critic and the greedy actor (a flat parameter vector of the archive's MLP).
 
     `args` holds the `TD3Args` fields and `seed`; `seed` here seeds the minibatch and noise generator
@@ -283,23 +305,6 @@ class TD3:
             loss.backward()
             opt.step()
         return params.detach()
-
-    def state(self) -> dict:
-        return {"critic": self.critic.state_dict(), "critic_target": self.critic_target.state_dict(),
-                "actor": self.actor.detach().clone(), "actor_target": self.actor_target.clone(),
-                "critic_opt": self.critic_opt.state_dict(), "actor_opt": self.actor_opt.state_dict(),
-                "td3_steps": self.steps, "td3_gen": self.gen.get_state()}
-
-    def load(self, s: dict) -> None:
-        self.critic.load_state_dict(s["critic"])
-        self.critic_target.load_state_dict(s["critic_target"])
-        with torch.no_grad():
-            self.actor.copy_(s["actor"])
-        self.actor_target = s["actor_target"].clone()
-        self.critic_opt.load_state_dict(s["critic_opt"])
-        self.actor_opt.load_state_dict(s["actor_opt"])
-        self.steps = int(s["td3_steps"])
-        self.gen.set_state(s["td3_gen"])
 
 
 def check_td3_args(args) -> None:

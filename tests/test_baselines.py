@@ -2,33 +2,24 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-import eval_corrected as ec
+import route_following as rf
 from baselines.elites import (EliteController, MLPPolicies, evaluate_policies, load_archive, make_lanes,
                               policy_observation)
 from baselines.pga_me import TD3, Args, ReplayBuffer
 from envs import AntGoalSims, UserError, load_layout
 from mcap_log import read_messages
-
-ROOT = Path(__file__).resolve().parents[1]
-TINY = {"name": "tiny_open", "walls": [], "start": [0.0, 0.0], "bounds": {"low": [-2, -2], "high": [2, 2]},
-        "resolution": [8, 8], "episode_length": 40, "task_reward": {"kind": "forward_velocity"},
-        "reward_offset": 3.0}
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+from helpers import ROOT, TINY_OPEN, run_script
 
 
 @pytest.fixture(scope="module")
 def tiny_layout(tmp_path_factory):
     p = tmp_path_factory.mktemp("layout") / "tiny_open.json"
-    p.write_text(json.dumps(TINY))
+    p.write_text(json.dumps(TINY_OPEN))
     return p
 
 
@@ -105,9 +96,9 @@ def test_training_rollout_and_corrected_eval_agree(tiny_layout):
     params = pol.init(3, np.random.default_rng(1))
     sims = AntGoalSims(layout, 3)
     # the search runs elite u from the reset noise of the evaluator's episode 0 of unit u
-    res = evaluate_policies(sims, pol, params, seeds=[ec.episode_seed(0, u, 0) for u in range(3)], transitions=True)
+    res = evaluate_policies(sims, pol, params, seeds=[rf.episode_seed(0, u, 0) for u in range(3)], transitions=True)
     targets = np.array([layout.cell_center(layout.cell_of(xy)) for xy in res["descriptor"]])
-    again = ec.evaluate_units(EliteController(pol, params), layout, targets, 1, success_radius=0.5, progress=False)
+    again = rf.evaluate_units(EliteController(pol, params), layout, targets, 1, success_radius=0.5, progress=False)
     np.testing.assert_allclose(again["objective"][:, 0], res["fitness"])
     np.testing.assert_allclose(again["final_xy"][:, 0], res["descriptor"])
     # the transitions are the steps taken: rewards sum to the fitness
@@ -118,7 +109,7 @@ def test_training_rollout_and_corrected_eval_agree(tiny_layout):
 def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--init-batch", "8", "--runs-dir", str(tmp_path),
               "--run-name", "me", "--checkpoint-every", "1"]
-    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "600")
+    r = run_script("baselines/map_elites.py", *common, "--total-env-steps", "600")
     assert r.returncode == 0, r.stderr
     tensors, meta = load_archive(tmp_path / "me" / "archive.safetensors")
     first = meta["iteration"]
@@ -128,9 +119,9 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     for cell, m in zip(tensors["cells"], tensors["measures"]):   # each elite sits in its descriptor's cell
         assert tuple(layout.cell_of(m)) == tuple(cell)
     # a second start without --resume refuses; with it the iteration count continues
-    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "1200")
+    r = run_script("baselines/map_elites.py", *common, "--total-env-steps", "1200")
     assert r.returncode == 2 and "--resume" in r.stderr and "Traceback" not in r.stderr
-    r = _cli("baselines/map_elites.py", *common, "--total-env-steps", "1200", "--resume")
+    r = run_script("baselines/map_elites.py", *common, "--total-env-steps", "1200", "--resume")
     assert r.returncode == 0, r.stderr
     _, meta2 = load_archive(tmp_path / "me" / "archive.safetensors")
     assert meta2["iteration"] > first and meta2["env_steps"] >= 1200
@@ -139,8 +130,8 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
 
     # the corrected evaluation takes the archive
     out = tmp_path / "cm.json"
-    r = _cli("eval_corrected.py", "--archive", str(tmp_path / "me" / "archive.safetensors"), "--num-evals", "2",
-             "--out", str(out), "--figures", str(tmp_path))
+    r = run_script("eval_corrected.py", "--archive", str(tmp_path / "me" / "archive.safetensors"), "--num-evals", "2",
+                   "--out", str(out), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
     row = json.loads(out.read_text())["tiny_open"]["MAP-Elites"]
     assert row["evaluated_cells"] == len(load_archive(tmp_path / "me" / "archive.safetensors")[0]["cells"])
@@ -172,13 +163,13 @@ def test_pga_me_tiny_run_and_resume(tiny_layout, tmp_path):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--num-pg", "4", "--init-batch", "8",
               "--critic-steps", "4", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8",
               "--replay-size", "5000", "--runs-dir", str(tmp_path), "--run-name", "pga", "--checkpoint-every", "1"]
-    r = _cli("baselines/pga_me.py", *common, "--total-env-steps", "700")
+    r = run_script("baselines/pga_me.py", *common, "--total-env-steps", "700")
     assert r.returncode == 0, r.stderr
     _, meta = load_archive(tmp_path / "pga" / "archive.safetensors")
     state = torch.load(tmp_path / "pga" / "state.pt", weights_only=True)
     assert state["td3_steps"] == 4 * (meta["iteration"] - 1)       # no critic training before the first batch
     assert state["buffer_size"] == meta["env_steps"]
-    r = _cli("baselines/pga_me.py", *common, "--total-env-steps", "1400", "--resume")
+    r = run_script("baselines/pga_me.py", *common, "--total-env-steps", "1400", "--resume")
     assert r.returncode == 0, r.stderr
     _, meta2 = load_archive(tmp_path / "pga" / "archive.safetensors")
     state2 = torch.load(tmp_path / "pga" / "state.pt", weights_only=True)
@@ -211,5 +202,5 @@ def test_bad_archive_one_line(tmp_path):
     for path, message in ((tmp_path / "missing.safetensors", "does not exist"), (tmp_path / "junk.safetensors", "corrupt")):
         with pytest.raises(UserError, match=message):
             load_archive(path)
-        r = _cli("eval_corrected.py", "--archive", str(path))
+        r = run_script("eval_corrected.py", "--archive", str(path))
         assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -1,9 +1,7 @@
 """DCG-ME (baselines/dcg_me.py): its critic target, reward weighting, PG variation, actor folding,
 archive update, and a tiny run whose two archives eval_corrected.py scores."""
 import json
-import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +15,8 @@ from baselines.dcg_me import (Args, ConditionedActor, DCCritic, DCGLearner, DCGR
 from baselines.elites import MLPPolicies, archive_policies, evaluate_policies, load_archive
 from envs import AntGoalSims, load_layout
 from mcap_log import read_messages
+from helpers import run_script
 
-ROOT = Path(__file__).resolve().parents[1]
 TINY = {"name": "tiny_open", "walls": [], "start": [0.0, 0.0], "bounds": {"low": [-2, -1], "high": [2, 3]},
         "resolution": [8, 8], "episode_length": 30, "task_reward": {"kind": "forward_velocity"},
         "reward_offset": 3.0}
@@ -242,16 +240,12 @@ def test_archive_update_and_the_policy_archive_cover_the_same_cells(tiny_layout,
     run.close()
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
-
-
 def test_tiny_run_resumes_and_both_archives_are_scored(tiny_layout, tmp_path, monkeypatch):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--num-pg", "4", "--actor-batch", "4",
               "--init-batch", "8", "--critic-steps", "3", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8",
               "--replay-size", "5000", "--hidden", "16", "16", "--actor-hidden", "16", "16", "--critic-hidden", "16",
               "--runs-dir", str(tmp_path), "--run-name", "dcg", "--checkpoint-every", "1"]
-    r = _cli("baselines/dcg_me.py", *common, "--total-env-steps", "500")
+    r = run_script("baselines/dcg_me.py", *common, "--total-env-steps", "500")
     assert r.returncode == 0, r.stderr
     folder = tmp_path / "dcg"
     _, meta = load_archive(folder / "archive.safetensors")
@@ -262,15 +256,15 @@ def test_tiny_run_resumes_and_both_archives_are_scored(tiny_layout, tmp_path, mo
     log = [m for t, _, m in read_messages(folder / "metrics.mcap") if t == "qd/iteration"]
     assert all(m["actor/env_steps"] > 0 for m in log[1:]) and "actor/env_steps" not in log[0]
     assert sum(m.get("actor/env_steps", 0) for m in log) < meta["env_steps"]
-    r = _cli("baselines/dcg_me.py", *common, "--total-env-steps", "1000", "--resume")
+    r = run_script("baselines/dcg_me.py", *common, "--total-env-steps", "1000", "--resume")
     assert r.returncode == 0, r.stderr
     _, meta2 = load_archive(folder / "archive.safetensors")
     state2 = torch.load(folder / "state.pt", weights_only=True)
     assert meta2["iteration"] > meta["iteration"] and state2["td3_steps"] == 3 * (meta2["iteration"] - 1)
     assert state2["buffer_size"] == meta2["env_steps"]
     # the stop changed nothing: a run straight to the same budget ends with the same elites and actor
-    r = _cli("baselines/dcg_me.py", *common[:-4], "--run-name", "straight", "--checkpoint-every", "1",
-             "--total-env-steps", "1000")
+    r = run_script("baselines/dcg_me.py", *common[:-4], "--run-name", "straight", "--checkpoint-every", "1",
+                   "--total-env-steps", "1000")
     assert r.returncode == 0, r.stderr
     for name in ("archive", "policy_archive"):
         a, b = (load_archive(tmp_path / run / f"{name}.safetensors")[0] for run in ("dcg", "straight"))
@@ -289,5 +283,5 @@ def test_tiny_run_resumes_and_both_archives_are_scored(tiny_layout, tmp_path, mo
 
 
 def test_num_pg_must_leave_room_for_the_ga():
-    r = _cli("baselines/dcg_me.py", "--batch-size", "4", "--num-pg", "4")
+    r = run_script("baselines/dcg_me.py", "--batch-size", "4", "--num-pg", "4")
     assert r.returncode == 2 and "--num-pg" in r.stderr and "Traceback" not in r.stderr

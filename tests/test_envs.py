@@ -367,7 +367,6 @@ def test_reached_goal_is_held_for_goal_hold_steps_then_resampled():
 
 @pytest.mark.parametrize("flip_terminates", [False, True])
 def test_an_ant_on_its_back_ends_the_episode_only_with_flip_terminates(flip_terminates):
-    import mujoco
     from envs.reward import RewardConfig
     vec = AntGoalVectorEnv(2, "ant_open", nthread=1, flip_terminates=flip_terminates,
                            reward_config=RewardConfig(fall=-7.0))
@@ -417,7 +416,6 @@ def test_random_starts_and_goals_in_sight_keep_clear_of_walls():
 
 
 def test_walls_meet_the_torso_and_shins_only_as_in_qdax():
-    import mujoco
     from envs.model import WALL_COLLIDERS
     sims = envs.AntGoalSims(_corridor_layout(start=[0, 0]), 1)
     sims.reset()

@@ -3,24 +3,23 @@ import json
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
 import eval_corrected as ec
+import route_following as rf
 from envs import UserError, load_layout
 from envs.reward import torso_up
 from policy import Agent, load_policy, save_policy
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT, run_script
 
 
 def test_metrics_on_known_results():
     layout = load_layout("ant_trap")         # 32 x 32 cells, offset 3.38 x 250
-    routes = [ec.Route((0, 16), np.zeros((1, 2))), ec.Route((1, 16), np.zeros((1, 2))),
-              ec.Route((5, 5), np.zeros((1, 2)))]
+    routes = [rf.Route((0, 16), np.zeros((1, 2))), rf.Route((1, 16), np.zeros((1, 2))),
+              rf.Route((5, 5), np.zeros((1, 2)))]
     c0, c1, c2 = (layout.cell_center(r.cell) for r in routes)
     # routes 0 and 1 both end in cell (0, 16): they compete, the better objective stays
     final_xy = np.stack([np.stack([c0, c0 + 0.1]), np.stack([c0, c0]), np.stack([c2, c2])])
@@ -94,19 +93,18 @@ def test_evaluate_routes_runs_full_episodes():
     layout = load_layout("ant_trap")
     torch.manual_seed(0)
     agent = Agent()
-    routes = [ec.Route((0, 16), np.array([layout.cell_center((0, 16)), layout.cell_center((1, 16))]))]
-    res = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
+    routes = [rf.Route((0, 16), np.array([layout.cell_center((0, 16)), layout.cell_center((1, 16))]))]
+    res = rf.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     assert res["objective"].shape == (1, 3) and res["final_xy"].shape == (1, 3, 2)
     assert np.all(res["final_xy"][..., 0] >= 0)           # clipped to the trap's bounds
     z_lo, z_hi = layout.healthy_z                          # the torso's end height: in range unless it fell
     inside = (res["final_z"] >= z_lo) & (res["final_z"] <= z_hi)
     np.testing.assert_array_equal(inside, ~res["fell"])
     # reruns agree exactly, and so does another batch size (route_following.MIN_FORWARD_ROWS)
-    res2 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
+    res2 = rf.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=2, progress=False)
     np.testing.assert_array_equal(res["objective"], res2["objective"])
-    res3 = ec.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
+    res3 = rf.evaluate_routes(agent, layout, routes, 3, success_radius=0.5, batch=3, progress=False)
     np.testing.assert_array_equal(res["objective"], res3["objective"])
-
 
 
 def test_route_following_hands_a_preview_policy_the_point_after_its_goal():
@@ -120,7 +118,7 @@ def test_route_following_hands_a_preview_policy_the_point_after_its_goal():
             return np.zeros((len(obs), 8))
 
     path = np.array([[0.5 * k, 0.0] for k in range(1, 9)] + [[4.0, 0.5 * k] for k in range(1, 5)])
-    res = ec.evaluate_routes(Seeing(obs_dim=31), layout, [ec.Route((0, 0), path)], 1, success_radius=0.3,
+    res = rf.evaluate_routes(Seeing(obs_dim=31), layout, [rf.Route((0, 0), path)], 1, success_radius=0.3,
                              progress=False)
     # one episode: its observation, padded to the forward pass's least rows (route_following.MIN_FORWARD_ROWS)
     assert res["objective"].shape == (1, 1) and all(o.shape == (4, 31) and (o == o[0]).all() for o in seen)
@@ -136,17 +134,17 @@ def test_sampled_route_actions_are_seeded_and_mean_when_holding():
     agent = Agent()
     agent.actor_logstd.data[:] = np.log(0.3)
     far = [layout.cell_center((0, 16)), layout.cell_center((6, 16))]        # 6 m away: sampled actions
-    routes = [ec.Route((6, 16), np.array(far)), ec.Route((0, 16), np.array([far[0], far[0]]))]
+    routes = [rf.Route((6, 16), np.array(far)), rf.Route((0, 16), np.array([far[0], far[0]]))]
     kw = dict(success_radius=0.5, progress=False, route_actions="sample")
-    res = ec.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)
-    np.testing.assert_array_equal(res["objective"], ec.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)["objective"])
-    other_seed = ec.evaluate_routes(agent, layout, routes, 3, batch=2, seed=1, **kw)
+    res = rf.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)
+    np.testing.assert_array_equal(res["objective"], rf.evaluate_routes(agent, layout, routes, 3, batch=2, **kw)["objective"])
+    other_seed = rf.evaluate_routes(agent, layout, routes, 3, batch=2, seed=1, **kw)
     assert not np.allclose(res["objective"][0], other_seed["objective"][0])  # the noise comes from the episode's seed
-    mean = ec.evaluate_routes(agent, layout, routes, 3, batch=2, success_radius=0.5, progress=False)
+    mean = rf.evaluate_routes(agent, layout, routes, 3, batch=2, success_radius=0.5, progress=False)
     assert not np.allclose(res["objective"][0], mean["objective"][0])      # en route: samples
     np.testing.assert_allclose(res["objective"][1], mean["objective"][1], rtol=1e-6)  # holding its cell: the mean
     with pytest.raises(UserError, match="route actions must be 'mean' or 'sample'"):
-        ec.RouteController(agent, routes, 0.5, 2.0, "noisy")
+        rf.RouteController(agent, routes, 0.5, 2.0, "noisy")
 
 
 def test_a_stalled_ant_acts_with_samples_until_it_moves_but_not_while_holding_its_cell():
@@ -161,17 +159,17 @@ def test_a_stalled_ant_acts_with_samples_until_it_moves_but_not_while_holding_it
                     noisy_steps[key] = noisy_steps.get(key, 0) + 1
             return np.zeros((len(obs), 8))
 
-    routes = [ec.Route((9, 0), np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0]])),    # its goal 2 m, then 6 m away
-              ec.Route((0, 0), np.array([[1.0, 0.0]]))]                          # within the hold radius
+    routes = [rf.Route((9, 0), np.array([[2.0, 0.0], [4.0, 0.0], [6.0, 0.0]])),    # its goal 2 m, then 6 m away
+              rf.Route((0, 0), np.array([[1.0, 0.0]]))]                          # within the hold radius
     agent = Standing()
     for steps, expect in ((0, {}), (5, {"far": 30 - 4})):
         noisy_steps.clear()
-        ctl = ec.RouteController(agent, routes, ec.PASS_RADIUS, 6.0, "mean", ec.HOLD_RADIUS, steps)
-        ec.evaluate_units(ctl, layout, np.array([r.waypoints[-1] for r in routes]), 1, success_radius=0.3,
+        ctl = rf.RouteController(agent, routes, rf.PASS_RADIUS, 6.0, "mean", rf.HOLD_RADIUS, steps)
+        rf.evaluate_units(ctl, layout, np.array([r.waypoints[-1] for r in routes]), 1, success_radius=0.3,
                           progress=False)
         assert noisy_steps == expect      # from the 5th step standing within STALL_RADIUS of the start
     with pytest.raises(UserError, match="--stall-steps must be 0"):
-        ec.RouteController(agent, routes, 0.5, 2.0, "mean", stall_steps=-1)
+        rf.RouteController(agent, routes, 0.5, 2.0, "mean", stall_steps=-1)
 
 
 def test_a_cell_beside_a_wall_is_held_at_its_nearest_point_clear_of_the_wall():
@@ -186,7 +184,7 @@ def test_a_cell_beside_a_wall_is_held_at_its_nearest_point_clear_of_the_wall():
     np.testing.assert_array_equal(hold_point(layout, open_cell, 0.75), layout.cell_center(open_cell))
     far = hold_point(layout, beside, 5.0)       # no point of the cell is that clear: the clearest one
     assert far[0] == pytest.approx(centre[0] - (layout.cell_size[0] / 2 - 0.1), abs=0.025)   # the grid point nearest the edge
-    routes = [ec.Route(c, np.array([[0.0, 0.0], layout.cell_center(c)])) for c in (beside, open_cell)]
+    routes = [rf.Route(c, np.array([[0.0, 0.0], layout.cell_center(c)])) for c in (beside, open_cell)]
     held = ec.held_off_walls(layout, routes, 0.75)
     np.testing.assert_array_equal(held[0].waypoints, [[0.0, 0.0], point])
     assert held[1] is routes[1]
@@ -214,17 +212,13 @@ def test_table_lists_ours_beside_paper(tmp_path):
     assert "| GCRL + Dijkstra (paper, Brax) | 4.48 | 42.93% | 1090 | 0.39 | 29.11 | 54.33% | 12034 | 0.52 |" in text
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
-
-
 @pytest.fixture(scope="module")
 def tiny_plan(tmp_path_factory):
     d = tmp_path_factory.mktemp("plan")
     ckpt = d / "p.safetensors"
     save_policy(ckpt, Agent(), {"env": "ant_open", "goal_radius": 3.0, "success_radius": 0.5})
-    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--out", str(d / "plan.json"), "--journal", str(d / "j.jsonl"))
+    r = run_script("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
+                   "--out", str(d / "plan.json"), "--journal", str(d / "j.jsonl"))
     assert r.returncode == 0, r.stderr
     return d, ckpt
 
@@ -236,8 +230,8 @@ def test_planner_cli_maps_a_reduced_trap_with_a_shortest_path_tree(tmp_path):
     d = load_layout("ant_trap").to_dict()
     d.update(name="trap_8x8", bounds={"low": [0, -4], "high": [8, 4]}, resolution=[8, 8])
     (tmp_path / "trap_8x8.json").write_text(json.dumps(d))
-    r = _cli("dijkstra_planner.py", "--ckpt", "results/policy.safetensors", "--env", str(tmp_path / "trap_8x8.json"),
-             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.jsonl"))
+    r = run_script("dijkstra_planner.py", "--ckpt", "results/policy.safetensors", "--env", str(tmp_path / "trap_8x8.json"),
+                   "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.jsonl"))
     assert r.returncode == 0, r.stderr
     plan = json.loads((tmp_path / "plan.json").read_text())
     assert plan["env"] == "trap_8x8" and len(plan["cells"]) == 64
@@ -260,8 +254,8 @@ def test_planner_cli_maps_a_reduced_trap_with_a_shortest_path_tree(tmp_path):
 
 def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
     d, _ = tiny_plan
-    r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--out",
-             str(tmp_path / "m.json"), "--figures", str(tmp_path), "--episodes-out", str(tmp_path / "episodes.npz"))
+    r = run_script("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--out",
+                   str(tmp_path / "m.json"), "--figures", str(tmp_path), "--episodes-out", str(tmp_path / "episodes.npz"))
     assert r.returncode == 0, r.stderr
     row = json.loads((tmp_path / "m.json").read_text())["ant_trap"][ec.METHOD]
     for key in ("qd_score", "coverage", "best", "dem", "num_evals", "aggregate", "episode_length", "plan", "ckpt",
@@ -280,10 +274,10 @@ def test_eval_cli_writes_metrics(tiny_plan, tmp_path):
 
 def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_each_cell_in_its_frame(tiny_plan, tmp_path):
     d, ckpt = tiny_plan
-    r = _cli("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
-             "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--runoff-routes", "2",
-             "--runoff-trials", "1", "--corner-tolerances", "0.25", "0.4",
-             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
+    r = run_script("dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
+                   "--frames", "r0", "mr90", "--start-seeds", "2", "--route-trials", "2", "--runoff-routes", "2",
+                   "--runoff-trials", "1", "--corner-tolerances", "0.25", "0.4",
+                   "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl"))
     assert r.returncode == 0, r.stderr
     for name in ("j.r0", "j.mr90", "j.seed1.r0", "j.seed1.mr90"):       # one plan per frame and start
         assert (tmp_path / f"{name}.journal.jsonl").exists()
@@ -304,11 +298,11 @@ def test_planner_maps_with_several_frames_and_starts_and_the_evaluator_walks_eac
         assert t["walks"] in (2, 3) and 0 <= t["in_cell"] <= t["walks"] and 0 <= t["upset"] <= t["walks"]
         assert 0 <= t["arrival"] <= 250 and t["error"] >= 0
     assert sum(c["route_trials"]["walks"] == 3 for c in reached) == walks["runoff"]["cells"]
-    assert [r.frame for r in ec.routes_from_plan(plan)] == [c["frame"] for c in reached]
-    assert [r.corner_tolerance for r in ec.routes_from_plan(plan)] == [c["corner_tolerance"] for c in reached]
+    assert [r.frame for r in rf.routes_from_plan(plan)] == [c["frame"] for c in reached]
+    assert [r.corner_tolerance for r in rf.routes_from_plan(plan)] == [c["corner_tolerance"] for c in reached]
     assert {c["corner_tolerance"] for c in reached} <= {0.25, 0.4}
-    r = _cli("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
-             str(tmp_path / "m.json"), "--figures", str(tmp_path))
+    r = run_script("eval_corrected.py", "--plan", str(tmp_path / "plan.json"), "--num-evals", "1", "--out",
+                   str(tmp_path / "m.json"), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
     rows = json.loads((tmp_path / "m.json").read_text())["ant_trap"]
     walked = sum(c["route_trials"]["in_cell"] > 0 for c in reached)
@@ -329,7 +323,7 @@ def test_each_route_is_walked_through_its_frame():
 
     obs = np.random.default_rng(1).normal(size=(4, 29))
     frames = np.array(["r0", "mr90", "r0", "r270"])
-    out = ec.act_in_frames(Affine(), obs, frames)
+    out = rf.act_in_frames(Affine(), obs, frames)
     for i, name in enumerate(frames):
         f = frame_named(name)
         np.testing.assert_allclose(out[i], f.action_back(Affine().act(f.obs(obs[i:i + 1])))[0])
@@ -337,8 +331,8 @@ def test_each_route_is_walked_through_its_frame():
 
 def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tmp_path):
     d, _ = tiny_plan
-    r = _cli("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--lookahead", "4",
-             "--out", str(tmp_path / "m.json"), "--figures", str(tmp_path))
+    r = run_script("eval_corrected.py", "--plan", str(d / "plan.json"), "--num-evals", "1", "--lookahead", "4",
+                   "--out", str(tmp_path / "m.json"), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
     assert "--lookahead 4 m is beyond the policy's training goal radius (3 m)" in r.stderr
 
@@ -368,7 +362,7 @@ def test_eval_warns_of_a_lookahead_beyond_the_training_goal_radius(tiny_plan, tm
 ])
 def test_bad_input_one_line(tiny_plan, make_args, message):
     d, _ = tiny_plan
-    r = _cli(*make_args(d))
+    r = run_script(*make_args(d))
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
     assert r.stderr.strip().startswith("error:") and len(r.stderr.strip().splitlines()) == 1
@@ -379,17 +373,17 @@ def test_follow_route_looks_ahead_on_straight_stretches_and_stops_at_corners():
     path = np.array([[0, 0], [1, 0], [2, 0], [3, 0], [3, 1], [3, 2], [3, 3]], dtype=float)[None]
     last = np.array([6])
     xy = np.array([[0.1, 0.0]])
-    wp_i, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=2.5)
+    wp_i, goal = rf.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=2.5)
     assert wp_i[0] == 1                 # (0, 0) is within the success radius: passed
     assert goal[0] == 2                 # farthest waypoint within 2.5 m: (2, 0); (3, 0) is 2.9 m away
     # with a long look-ahead the corner stops it
-    _, goal = ec.follow_route(path, np.array([1]), last, xy, pass_radius=0.3, lookahead=10.0)
+    _, goal = rf.follow_route(path, np.array([1]), last, xy, pass_radius=0.3, lookahead=10.0)
     assert goal[0] == 3                 # (3, 1) would cut the corner at (3, 0) by more than 0.25 m
     # past the corner the goal runs up the second leg
-    _, goal = ec.follow_route(path, np.array([4]), last, np.array([[3.0, 0.2]]), pass_radius=0.3, lookahead=10.0)
+    _, goal = rf.follow_route(path, np.array([4]), last, np.array([[3.0, 0.2]]), pass_radius=0.3, lookahead=10.0)
     assert goal[0] == 6
     # plain rule: look-ahead equal to the success radius steers at the next waypoint
-    _, goal = ec.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
+    _, goal = rf.follow_route(path, np.array([0]), last, xy, pass_radius=0.3, lookahead=0.3)
     assert goal[0] == 1
 
 
@@ -397,9 +391,9 @@ def test_follow_route_skips_a_zigzag_within_each_envs_corner_tolerance():
     # a path whose second waypoint lies 0.3 m off the straight line from the torso to the third
     path = np.array([[0, 0], [1, 0.3], [2, 0], [3, 0]], dtype=float)[None].repeat(3, 0)
     last, xy, first = np.full(3, 3), np.zeros((3, 2)), np.ones(3, dtype=int)
-    _, goal = ec.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0)
+    _, goal = rf.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0)
     assert (goal == 1).all()            # the default, 0.25 m: the goal waits at the zigzag
-    _, goal = ec.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0,
+    _, goal = rf.follow_route(path, first, last, xy, pass_radius=0.3, lookahead=10.0,
                               corner_tolerance=np.array([0.25, 0.35, 0.2]))
     assert goal.tolist() == [1, 3, 1]   # one tolerance per env: only the second cuts it
 
@@ -411,7 +405,7 @@ def test_routes_leave_out_the_start_cells_centre():
     plan = {"cells": [{"index": [0, 16], "reached": True, "path": [start]},
                       {"index": [0, 18], "reached": True, "path": [start, mid, end]},
                       {"index": [9, 9], "reached": False, "path": []}]}
-    routes = ec.routes_from_plan(plan)
+    routes = rf.routes_from_plan(plan)
     assert [r.cell for r in routes] == [(0, 16), (0, 18)]
     np.testing.assert_array_equal(routes[0].waypoints, [start])
     np.testing.assert_array_equal(routes[1].waypoints, [mid, end])
@@ -428,8 +422,6 @@ class StillController:
 
 
 def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
-    import mujoco
-
     class FlipAtStart(StillController):
         def begin(self, sims, units):
             for i in range(len(units)):
@@ -440,13 +432,13 @@ def test_an_ant_on_its_back_counts_as_flipped_not_fallen():
     layout = load_layout("ant_trap")
     assert torso_up(np.array([1.0, 0, 0, 0])) == pytest.approx(1.0)
     assert torso_up(np.array([0.0, 1, 0, 0])) == pytest.approx(-1.0)      # 180 degrees about x
-    res = ec.evaluate_units(FlipAtStart(), layout, np.zeros((2, 2)), 2, success_radius=0.5, progress=False)
+    res = rf.evaluate_units(FlipAtStart(), layout, np.zeros((2, 2)), 2, success_radius=0.5, progress=False)
     np.testing.assert_array_equal(res["flipped"], [[False, False], [True, True]])
     assert not res["fell"].any()
 
 
 def test_every_unit_and_evaluation_starts_from_its_own_reset_noise():
-    res = ec.evaluate_units(StillController(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
+    res = rf.evaluate_units(StillController(), load_layout("ant_trap"), np.zeros((3, 2)), 2, success_radius=0.5,
                             progress=False)
     xy = res["final_xy"]                                           # (unit, eval, 2); only the noise moves it
     assert not np.allclose(xy[:, 0], xy[:, 1])                     # evaluations differ
@@ -468,8 +460,8 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
 
     for name, rows in (("a", [0, 1, 2]), ("b", [0])):
         ec.save_episodes(tmp_path / f"{name}.npz", cells, targets, episodes(rows))
-    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
-             "--figure", str(tmp_path / "c.png"))
+    r = run_script("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
+                   "--figure", str(tmp_path / "c.png"))
     assert r.returncode == 0, r.stderr
     start_row = int(layout.cell_of(layout.start)[1])
     below = sum(c[1] < start_row for c in cells[1:])
@@ -480,15 +472,15 @@ def test_compare_episodes_finds_the_cells_arrived_in_one_evaluation_only(tmp_pat
         (tmp_path / f"{name}.json").write_text(json.dumps({"env": "ant_trap", "ckpt": "p", "layout": layout.to_dict(),
             "cells": [{"index": list(c), "reached": True, "frame": frame,
                        "path": [list(layout.start), layout.cell_center(c).tolist()]} for c in cells]}))
-    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
-             "--plans", str(tmp_path / "a.json"), str(tmp_path / "b.json"))
+    r = run_script("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "b.npz"),
+                   "--plans", str(tmp_path / "a.json"), str(tmp_path / "b.json"))
     length = np.mean([np.linalg.norm(targets[u] - layout.start) for u in (1, 2)])
     assert r.returncode == 0, r.stderr
     assert f"routes A {length:.2f} m, B {length:.2f} m on average; 2 walked in another frame, 0 on other" in r.stdout
     # every route differs (its frame): A's episodes all ended inside, B's in cell 0 only, and cell 2's went down
     assert "other route: 3 cells; episodes ended inside A 100.0%, B 33.3%; upset A 0.0%, B 33.3%" in r.stdout
     assert "same route:" not in r.stdout
-    r = _cli("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "missing.npz"))
+    r = run_script("bench/compare_episodes.py", "--episodes", str(tmp_path / "a.npz"), str(tmp_path / "missing.npz"))
     assert r.returncode == 2 and r.stderr.startswith("error: ") and "Traceback" not in r.stderr
 
 
@@ -507,15 +499,15 @@ def test_episode_metrics_of_the_first_evaluations_are_those_of_a_shorter_run(tmp
     assert (first["evals"], first["upsets"], first["dem"], first["median_arrival_step"]) == (1, 0, 0.0, 30.0)
     assert (every["evals"], every["upsets"], every["median_arrival_step"]) == (3, 4, 30.0)
     assert every["dem"] == pytest.approx(2 / 3) and first["filled_cells"] == 2
-    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "1")
+    r = run_script("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "1")
     assert r.returncode == 0 and "(1 evals): coverage" in r.stdout and "upsets 0 (0.00%)" in r.stdout, r.stderr
-    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "4")
+    r = run_script("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--first-evals", "4")
     assert r.returncode == 2 and "--first-evals must be within 1..3" in r.stderr and "Traceback" not in r.stderr
     # the median of a cell's 3 end points is one of the two 1 m off: the DEM, a mean of distances, stays
     median = episode_metrics(dict(np.load(tmp_path / "a.npz")), layout, aggregate="median")
     assert median["dem"] == pytest.approx(every["dem"]) and median["filled_cells"] == 2
     assert eval_counts(3) == [1, 2, 3] and eval_counts(50) == [1, 2, 3, 5, 10, 20, 30, 40, 50]
-    r = _cli("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--figure", str(tmp_path / "k.png"))
+    r = run_script("bench/episode_metrics.py", "--episodes", str(tmp_path / "a.npz"), "--figure", str(tmp_path / "k.png"))
     assert r.returncode == 0, r.stderr
     # 4 upset episodes in both cells; without them each cell keeps its first episode, on its centre
     assert "upsets 4 (66.67%) in 2 cells" in r.stdout and "upset episodes: coverage 0.20% (2), DEM 0.000" in r.stdout
@@ -549,7 +541,6 @@ def test_upset_places_charges_each_upset_to_the_metres_walked_on_its_kind_of_leg
     assert res["route_speed_median"] == pytest.approx(5.0 / (10 * 0.05), abs=2 * STEP)
     with pytest.raises(UserError, match="no route in the plan"):
         upset_places(layout, {**plan, "cells": plan["cells"][:1]}, ep, turn_degrees=30.0)
-
 
 
 def test_turn_stability_charges_an_upset_to_the_turn_beside_it_or_else_to_its_leg():
@@ -595,7 +586,7 @@ def test_upset_places_cli_prints_its_tables_and_stops_quietly_on_a_closed_pipe(t
         "flipped": np.zeros((1, 2), bool), "arrival": np.array([[100, -1]])})
     cmd = [sys.executable, "bench/upset_places.py", "--plan", str(tmp_path / "plan.json"), "--episodes",
            str(tmp_path / "e.npz"), "--figure", str(tmp_path / "u.png")]
-    r = _cli(*cmd[1:])
+    r = run_script(*cmd[1:])
     assert r.returncode == 0, r.stderr
     assert "upset before arriving: 1" in r.stdout and (tmp_path / "u.png").exists()
     p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -608,8 +599,8 @@ def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table
     """The shipped trap plan's committed 50-evaluation episodes, scored by `bench/dem_frontier.py --episodes`:
     no simulation, and the every-cell row is the table's row; the episodes of another plan (the maze's) are refused."""
     episodes = "results/corrected_episodes_ant_trap.npz"
-    r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes", episodes,
-             "--out", str(tmp_path / "f.json"))
+    r = run_script("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes", episodes,
+                   "--out", str(tmp_path / "f.json"))
     assert r.returncode == 0, r.stderr
     out = json.loads((tmp_path / "f.json").read_text())
     table = json.loads((ROOT / "results/corrected_metrics.json").read_text())["ant_trap"][ec.METHOD]
@@ -622,8 +613,8 @@ def test_dem_frontier_rescores_a_saved_evaluation_and_its_first_row_is_the_table
     assert every["evaluated_cells"] > kept[0]["evaluated_cells"] > kept[1]["evaluated_cells"]
     assert every["dem"] > kept[0]["dem"] > kept[1]["dem"]
     assert (tmp_path / "f.png").stat().st_size > 1000
-    r = _cli("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes",
-             "results/corrected_episodes_ant_maze.npz", "--out", str(tmp_path / "g.json"))
+    r = run_script("bench/dem_frontier.py", "--plan", "results/plan_ant_trap.json", "--episodes",
+                   "results/corrected_episodes_ant_maze.npz", "--out", str(tmp_path / "g.json"))
     assert r.returncode != 0 and "Traceback" not in r.stderr and "reached cells of" in r.stderr
 
 
@@ -654,8 +645,8 @@ def test_a_block_stepped_in_two_parts_in_turn_equals_one_part(route_actions):
     agent, _ = load_policy("results/policy.safetensors")
     agent.actor_logstd.data[:] = 0.0           # samples of std 1: some ants fall, the rest arrive
     cells = [(0, 16), (1, 16), (2, 16), (1, 17), (2, 15), (3, 16)]
-    routes = [ec.Route(c, np.array([layout.start, layout.cell_center(c)])) for c in cells]
-    ctl = ec.RouteController(agent, routes, 0.5, 2.0, route_actions)
+    routes = [rf.Route(c, np.array([layout.start, layout.cell_center(c)])) for c in cells]
+    ctl = rf.RouteController(agent, routes, 0.5, 2.0, route_actions)
     targets = np.array([r.waypoints[-1] for r in routes])
     job = rf.EpisodeJob(ctl, layout, targets, 0.5, 3, 18)
     chunk = [(u, k) for u in range(len(routes)) for k in range(3)]

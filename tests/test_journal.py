@@ -1,19 +1,15 @@
 """Episode journals: a stopped evaluation or planner walk resumes from its finished batches."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-import eval_corrected as ec
+import route_following as rf
 from envs import UserError, load_layout
 from episode_journal import fingerprint
 from policy import Agent, save_policy
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import run_script
 
 
 @pytest.fixture(scope="module")
@@ -22,10 +18,10 @@ def walk():
     layout = load_layout("ant_trap")
     torch.manual_seed(0)
     agent = Agent()
-    routes = [ec.Route((i, 16), np.array([layout.cell_center((i, 16))])) for i in range(3)]
+    routes = [rf.Route((i, 16), np.array([layout.cell_center((i, 16))])) for i in range(3)]
 
     def run(journal, resume=False, seed=0):
-        return ec.evaluate_routes(agent, layout, routes, 2, success_radius=0.5, batch=2, progress=False,
+        return rf.evaluate_routes(agent, layout, routes, 2, success_radius=0.5, batch=2, progress=False,
                                   journal=journal, resume=resume, seed=seed)
     return run
 
@@ -82,10 +78,6 @@ def test_fingerprint_tells_apart_what_decides_the_episodes():
     assert fingerprint(a.state_dict()) != fingerprint(b.state_dict())
 
 
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
-
-
 def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     ckpt = tmp_path / "p.safetensors"
     torch.manual_seed(0)
@@ -93,7 +85,7 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     args = ["dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3", "--frames", "r0",
             "mr90", "--route-trials", "1", "--runoff-routes", "2", "--runoff-trials", "1",
             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl")]
-    r = _cli(*args)
+    r = run_script(*args)
     assert r.returncode == 0, r.stderr
     first = json.loads((tmp_path / "plan.json").read_text())
     walks = tmp_path / "j.walks.jsonl"
@@ -102,8 +94,8 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
     assert trials["episodes"] > 0                # a walk runs to the episode's end unless the ant falls
     for part in (trials, runoff):
         assert 0 < part["env_steps"] <= part["episodes"] * 250 or part["episodes"] == part["env_steps"] == 0
-    r = _cli("bench/search_cost.py", "--plans", str(tmp_path / "plan.json"), "--training-logs",
-             "results/policy_metrics.mcap", "--out", str(tmp_path / "cost.json"))
+    r = run_script("bench/search_cost.py", "--plans", str(tmp_path / "plan.json"), "--training-logs",
+                   "results/policy_metrics.mcap", "--out", str(tmp_path / "cost.json"))
     assert r.returncode == 0, r.stderr
     cost = json.loads((tmp_path / "cost.json").read_text())["gcrl"]["planning"]["ant_trap"]
     assert cost["walk_env_steps_exact"] and cost["walk_env_steps"] == trials["env_steps"] + runoff["env_steps"]
@@ -115,7 +107,7 @@ def test_the_planner_resumes_its_walks_from_their_journals(tmp_path):
         rec["results"]["final_xy"] = [[30.0, 30.0]] * len(rec["results"]["final_xy"])
     walks.write_text("\n".join([lines[0], *map(json.dumps, recs)]) + "\n")
     (tmp_path / "j.runoff.jsonl").unlink()                           # stopped before the runoff
-    r = _cli(*args, "--resume")
+    r = run_script(*args, "--resume")
     assert r.returncode == 0, r.stderr
     resumed = json.loads((tmp_path / "plan.json").read_text())
     reached = [c for c in resumed["cells"] if c["reached"]]
@@ -131,7 +123,7 @@ def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path
     args = ["dijkstra_planner.py", "--ckpt", str(ckpt), "--env", "ant_trap", "--probe-steps", "3",
             "--hazard-rounds", "2", "--hazard-walks", "2",
             "--out", str(tmp_path / "plan.json"), "--journal", str(tmp_path / "j.journal.jsonl")]
-    r = _cli(*args)
+    r = run_script(*args)
     assert r.returncode == 0, r.stderr
     for name in ("j.journal.jsonl", "j.hazard1.journal.jsonl", "j.hazard2.journal.jsonl",
                  "j.hazard0.walks.jsonl", "j.hazard1.walks.jsonl"):       # each round's probes, and the walks between
@@ -140,7 +132,7 @@ def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path
     h = first["hazard"]
     assert h["rounds"] == 2 and len(h["walks_upset"]["r0"]) == 2 and all(0 <= u <= 1 for u in h["walks_upset"]["r0"])
     assert h["episodes"] >= 2 * 2          # every reached cell of each of the two walked rounds, twice
-    r = _cli(*args, "--resume")
+    r = run_script(*args, "--resume")
     assert r.returncode == 0, r.stderr
     resumed = json.loads((tmp_path / "plan.json").read_text())
     assert [c["path"] for c in resumed["cells"]] == [c["path"] for c in first["cells"]]
@@ -154,6 +146,6 @@ def test_hazard_rounds_replan_from_journals_and_resume_to_the_same_plan(tmp_path
     for rec in recs:
         rec["results"]["fell"] = [True] * len(rec["results"]["fell"])
     walks.write_text("\n".join([lines[0], *map(json.dumps, recs)]) + "\n")
-    r = _cli(*args, "--resume")
+    r = run_script(*args, "--resume")
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "plan.json").read_text())["hazard"]["walks_upset"]["r0"][0] == 1.0

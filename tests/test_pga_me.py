@@ -1,22 +1,11 @@
 """PGA-ME's reference settings and the runs started before them: a resumed run keeps its own."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import torch
 
 from baselines.elites import load_archive
 from baselines.pga_me import Args
-
-ROOT = Path(__file__).resolve().parents[1]
-TINY = {"name": "tiny_open", "walls": [], "start": [0.0, 0.0], "bounds": {"low": [-2, -2], "high": [2, 2]},
-        "resolution": [8, 8], "episode_length": 40, "task_reward": {"kind": "forward_velocity"},
-        "reward_offset": 3.0}
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+from helpers import TINY_OPEN, run_script
 
 
 def test_defaults_are_the_reference_settings():
@@ -27,18 +16,18 @@ def test_defaults_are_the_reference_settings():
 
 def test_a_run_made_before_the_defaults_changed_resumes_with_its_own_settings(tmp_path):
     layout = tmp_path / "tiny_open.json"
-    layout.write_text(json.dumps(TINY))
+    layout.write_text(json.dumps(TINY_OPEN))
     where = ["--env", str(layout), "--runs-dir", str(tmp_path), "--run-name", "old"]
-    r = _cli("baselines/pga_me.py", *where, "--batch-size", "8", "--num-pg", "4", "--init-batch", "8",
-             "--critic-steps", "4", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8", "--replay-size", "5000",
-             "--activation", "tanh", "--checkpoint-every", "1", "--total-env-steps", "700")
+    r = run_script("baselines/pga_me.py", *where, "--batch-size", "8", "--num-pg", "4", "--init-batch", "8",
+                   "--critic-steps", "4", "--pg-steps", "2", "--td3-batch", "16", "--pg-batch", "8", "--replay-size", "5000",
+                   "--activation", "tanh", "--checkpoint-every", "1", "--total-env-steps", "700")
     assert r.returncode == 0, r.stderr
     # the arguments file of a run from before --activation existed, with an option since removed
     args_file = tmp_path / "old" / "args.json"
     stored = json.loads(args_file.read_text())
     del stored["activation"]
     args_file.write_text(json.dumps(stored | {"frames": 3}))
-    r = _cli("baselines/pga_me.py", *where, "--total-env-steps", "1400", "--resume")
+    r = run_script("baselines/pga_me.py", *where, "--total-env-steps", "1400", "--resume")
     assert r.returncode == 0, r.stderr
     assert "--frames" in r.stderr and "no longer exist" in r.stderr
     _, meta = load_archive(tmp_path / "old" / "archive.safetensors")
@@ -53,5 +42,5 @@ def test_a_run_made_before_the_defaults_changed_resumes_with_its_own_settings(tm
 def test_a_damaged_arguments_file_is_refused_in_one_line(tmp_path):
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "args.json").write_text("{not json")
-    r = _cli("baselines/pga_me.py", "--runs-dir", str(tmp_path), "--run-name", "run", "--resume")
+    r = run_script("baselines/pga_me.py", "--runs-dir", str(tmp_path), "--run-name", "run", "--resume")
     assert r.returncode == 2 and "args.json" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -1,9 +1,6 @@
 """QDPG (baselines/qdpg.py) and the TD3 pieces it shares with PGA-ME: the novelty reward, the novelty
 archive's update rule, the critic target, the policy-gradient variation, and a tiny run end to end."""
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,15 +11,7 @@ from baselines.pga_me import TD3, Args, ReplayBuffer
 from baselines.qdpg import NoveltyArchive, state_descriptors
 from envs import load_layout
 from mcap_log import read_messages
-
-ROOT = Path(__file__).resolve().parents[1]
-TINY = {"name": "tiny_open", "walls": [], "start": [0.0, 0.0], "bounds": {"low": [-2, -2], "high": [2, 2]},
-        "resolution": [8, 8], "episode_length": 40, "task_reward": {"kind": "forward_velocity"},
-        "reward_offset": 3.0}
-
-
-def _cli(*args):
-    return subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True, timeout=300)
+from helpers import TINY_OPEN, run_script
 
 
 def _buffer(n: int = 1000, seed: int = 1) -> ReplayBuffer:
@@ -161,16 +150,16 @@ def test_pg_variation_raises_q_on_a_fixed_critic_and_its_threads_change_nothing(
 @pytest.fixture(scope="module")
 def tiny_layout(tmp_path_factory):
     p = tmp_path_factory.mktemp("layout") / "tiny_open.json"
-    p.write_text(json.dumps(TINY))
+    p.write_text(json.dumps(TINY_OPEN))
     return p
 
 
 def test_qdpg_tiny_run_resumes_with_its_settings_and_its_archive_is_scored(tiny_layout, tmp_path):
     where = ["--env", str(tiny_layout), "--runs-dir", str(tmp_path), "--run-name", "qd"]
-    r = _cli("baselines/qdpg.py", *where, "--batch-size", "9", "--num-quality-pg", "3", "--num-diversity-pg", "3",
-             "--init-batch", "8", "--quality-critic-steps", "4", "--diversity-critic-steps", "6", "--pg-steps", "2",
-             "--td3-batch", "16", "--pg-batch", "8", "--replay-size", "5000", "--novelty-archive-size", "300",
-             "--checkpoint-every", "1", "--total-env-steps", "700")
+    r = run_script("baselines/qdpg.py", *where, "--batch-size", "9", "--num-quality-pg", "3", "--num-diversity-pg", "3",
+                   "--init-batch", "8", "--quality-critic-steps", "4", "--diversity-critic-steps", "6", "--pg-steps", "2",
+                   "--td3-batch", "16", "--pg-batch", "8", "--replay-size", "5000", "--novelty-archive-size", "300",
+                   "--checkpoint-every", "1", "--total-env-steps", "700")
     assert r.returncode == 0, r.stderr
     _, meta = load_archive(tmp_path / "qd" / "archive.safetensors")
     state = torch.load(tmp_path / "qd" / "state.pt", weights_only=True)
@@ -179,7 +168,7 @@ def test_qdpg_tiny_run_resumes_with_its_settings_and_its_archive_is_scored(tiny_
     assert state["quality"]["td3_steps"] == 4 * (first - 1) and state["diversity"]["td3_steps"] == 6 * (first - 1)
     assert state["buffer_size"] == meta["env_steps"] and 0 < state["novelty_inserted"] <= meta["env_steps"]
     # resumed with no settings given: the run's own (tiny) ones go on, not the defaults
-    r = _cli("baselines/qdpg.py", *where, "--total-env-steps", "1400", "--resume")
+    r = run_script("baselines/qdpg.py", *where, "--total-env-steps", "1400", "--resume")
     assert r.returncode == 0, r.stderr
     tensors, meta2 = load_archive(tmp_path / "qd" / "archive.safetensors")
     state2 = torch.load(tmp_path / "qd" / "state.pt", weights_only=True)
@@ -193,14 +182,14 @@ def test_qdpg_tiny_run_resumes_with_its_settings_and_its_archive_is_scored(tiny_
     assert all("diversity/loss/critic" in m and 0 <= m["time/critic_s"] <= m["time/gradient_s"] for m in rows[1:])
     # the corrected evaluation scores the archive
     out = tmp_path / "cm.json"
-    r = _cli("eval_corrected.py", "--archive", str(tmp_path / "qd" / "archive.safetensors"), "--num-evals", "1",
-             "--out", str(out), "--figures", str(tmp_path))
+    r = run_script("eval_corrected.py", "--archive", str(tmp_path / "qd" / "archive.safetensors"), "--num-evals", "1",
+                   "--out", str(out), "--figures", str(tmp_path))
     assert r.returncode == 0, r.stderr
     row = json.loads(out.read_text())["tiny_open"]["QDPG"]
     assert row["evaluated_cells"] == len(tensors["cells"]) and 0 < row["coverage"] <= 1
 
 
 def test_qdpg_refuses_a_batch_with_no_ga_offspring(tiny_layout, tmp_path):
-    r = _cli("baselines/qdpg.py", "--env", str(tiny_layout), "--runs-dir", str(tmp_path), "--batch-size", "6",
-             "--num-quality-pg", "3", "--num-diversity-pg", "3")
+    r = run_script("baselines/qdpg.py", "--env", str(tiny_layout), "--runs-dir", str(tmp_path), "--batch-size", "6",
+                   "--num-quality-pg", "3", "--num-diversity-pg", "3")
     assert r.returncode == 2 and "GA" in r.stderr and len(r.stderr.strip().splitlines()) == 1

@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import ray
-import torch
 
 import dijkstra_planner as dp
 import eval_corrected as ec

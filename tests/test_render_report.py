@@ -7,7 +7,7 @@ import pytest
 
 import report
 from envs import load_layout
-from eval_corrected import Route
+from route_following import Route
 from policy import Agent
 
 ROOT = Path(__file__).resolve().parents[1]
