@@ -11,7 +11,7 @@ the whole recipe over any number of stops. The last stage's policy.safetensors i
 | stage | env steps | what it teaches |
 |---|---|---|
 | open  | 60M | to walk and run toward goals up to 5 m away on the open floor, in the heading frame |
-| walls | 40M | to follow the planner's routes among walls, charged for touching them |
+| walls | 40M | to follow routes among walls, charged for touching them: half the routes with the goal 2 m ahead (the full recipe's evaluator), half waypoint by waypoint, each passed within 0.3 m (the paper's rule) |
 """
 from __future__ import annotations
 
@@ -42,7 +42,8 @@ class Stage:
 STAGES = (
     Stage("open", 60_000_000, ("--env", "ant_open", "--goal-radius", "5", *COMMON)),
     Stage("walls", 40_000_000, ("--env", "ant_walls", "--random-starts", "--route-goals", "--route-cells", "20",
-                                "--route-hold-steps", "50", "--reward.wall-contact", "-1", *COMMON)),
+                                "--route-hold-steps", "50", "--route-lookaheads", "2.0", "0.3", "--success-radius", "0.3",
+                                "--reward.wall-contact", "-1", *COMMON)),
 )
 
 

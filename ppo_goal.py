@@ -29,7 +29,7 @@ from tqdm import tqdm
 from envs import AntGoalVectorEnv, RewardConfig, UserError, load_layout, run_cli
 from envs.errors import interrupts_deferred
 from envs.progress import progress_bar
-from envs.routes import CORNER_TOLERANCE, RouteGoals, corner_tolerances
+from envs.routes import CORNER_TOLERANCE, LOOKAHEAD, RouteGoals, corner_tolerances
 from envs.validation import check_args, refuse_overwrite
 from goal_reaching import evaluate_goal_reaching
 from mcap_log import McapLogger
@@ -116,6 +116,8 @@ class Args:
     """with --route-goals: steps a route's final cell is held before the next route starts"""
     route_corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,)
     """with --route-goals, m: the look-ahead's corner tolerances; each route draws one"""
+    route_lookaheads: tuple[float, ...] = (LOOKAHEAD,)
+    """with --route-goals, m: how far ahead the goal is handed; each route draws one (0.3: waypoint by waypoint)"""
     route_off_axis_cost: float = 0.0
     """with --route-goals: the planner's --off-axis-cost on the routes' paths; 0: the shortest paths"""
     route_turn_cost: float = 0.0
@@ -227,6 +229,8 @@ def main() -> None:
     if args.init_action_std is not None and not args.init_action_std > 0:
         raise UserError(f"--init-action-std must be above 0, got {args.init_action_std}")
     corner_tolerances(args.route_corner_tolerances, "--route-corner-tolerances")
+    if not args.route_lookaheads:
+        raise UserError("--route-lookaheads needs one distance or more (m), e.g. --route-lookaheads 2.0 0.3")
     if min(args.route_off_axis_cost, args.route_turn_cost) < 0 or not 0 <= args.route_charged_fraction <= 1:
         raise UserError("--route-off-axis-cost and --route-turn-cost must be 0 or more, "
                         f"--route-charged-fraction within 0..1, got {args.route_off_axis_cost}, "
@@ -268,7 +272,7 @@ def main() -> None:
                             random_starts=args.random_starts, goals_in_sight=args.goals_in_sight)
     if args.route_goals:
         envs = RouteGoals(envs, max_route_cells=args.route_cells, hold_steps=args.route_hold_steps, seed=args.seed,
-                          corner_tolerances=args.route_corner_tolerances,
+                          corner_tolerances=args.route_corner_tolerances, lookaheads=args.route_lookaheads,
                           off_axis_cost=args.route_off_axis_cost, turn_cost=args.route_turn_cost,
                           charged_fraction=args.route_charged_fraction)
     agent = Agent(envs.single_observation_space.shape[0], hidden=args.hidden, obs_frame=args.obs_frame)

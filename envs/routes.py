@@ -130,7 +130,11 @@ class RouteGoals:
     final cell to the end of the episode, and an ant that never trained to stand still beside a
     wall turns over there. After every step the goals are moved on by `follow_route` and the
     observations recomputed, so that reward (computed inside the step, toward the goal of that
-    step) and observation stay consistent. Each route is followed with a corner tolerance (m) drawn from `corner_tolerances` (`follow_route`). With
+    step) and observation stay consistent. Each route is followed with a corner tolerance (m) drawn from
+    `corner_tolerances` and a look-ahead (m) drawn from `lookaheads` (`follow_route`); a route's
+    intermediate waypoints are passed within `pass_radius` or its look-ahead, the smaller, so that a
+    look-ahead of the plan's success radius (0.3 m) hands the waypoints one by one as the paper's rule
+    does (`route_following.FOLLOW_RULES["paper"]`). With
     `off_axis_cost` or `turn_cost` above 0, a share `charged_fraction` of the routes is instead the
     cheapest path under the planner's heading charges (`heading_charge`; at most `max_route_cells`
     cells too): the long straight legs along rows and columns, joined by right-angle turns, that the
@@ -138,8 +142,8 @@ class RouteGoals:
     shortest paths of the cell graph run mostly diagonally.
     """
 
-    def __init__(self, vec, max_route_cells: int = 12, lookahead: float = LOOKAHEAD, pass_radius: float = 0.5,
-                 hold_steps: int = 0, seed: int = 0,
+    def __init__(self, vec, max_route_cells: int = 12, lookaheads: tuple[float, ...] = (LOOKAHEAD,),
+                 pass_radius: float = 0.5, hold_steps: int = 0, seed: int = 0,
                  corner_tolerances: tuple[float, ...] = (CORNER_TOLERANCE,), off_axis_cost: float = 0.0,
                  turn_cost: float = 0.0, charged_fraction: float = 1.0):
         if vec.sims.resample_goal_on_success:
@@ -148,10 +152,12 @@ class RouteGoals:
         self.num_envs = vec.num_envs
         self.single_observation_space, self.single_action_space = vec.single_observation_space, vec.single_action_space
         self.observation_space, self.action_space = vec.observation_space, vec.action_space
-        self.max_route_cells, self.lookahead, self.pass_radius = int(max_route_cells), lookahead, pass_radius
+        self.max_route_cells, self.pass_radius = int(max_route_cells), pass_radius
         self.hold_steps = int(hold_steps)
         self.corner_tolerances = tuple(float(t) for t in corner_tolerances)
         self.tolerance = np.full(self.num_envs, self.corner_tolerances[0])   # each env's route's own
+        self.lookaheads = tuple(float(d) for d in lookaheads)
+        self.lookahead = np.full(self.num_envs, self.lookaheads[0])          # each env's route's own
         self.centers, self.edges = cell_graph(vec.layout)
         self.cells = [u for u, vs in self.edges.items() if vs]          # free cells with a way out
         if not self.cells:
@@ -226,12 +232,16 @@ class RouteGoals:
             w = self.route_from(p)
             self.wps[e, :len(w)], self.wps[e, len(w):] = w, w[-1]
             self.last[e], self.wp_i[e], self.hold_left[e] = len(w) - 1, 0, -1
-            if len(self.corner_tolerances) > 1:       # one tolerance draws nothing: its routes stay as they were
+            # one value draws nothing: the routes of a run with one tolerance and one look-ahead stay as they were
+            if len(self.corner_tolerances) > 1:
                 self.tolerance[e] = self.corner_tolerances[self.rng.integers(len(self.corner_tolerances))]
+            if len(self.lookaheads) > 1:
+                self.lookahead[e] = self.lookaheads[self.rng.integers(len(self.lookaheads))]
 
     def _hand_on_goals(self, envs: np.ndarray) -> None:
+        lookahead = self.lookahead[envs]
         self.wp_i[envs], goal_i = follow_route(self.wps[envs], self.wp_i[envs], self.last[envs], self.sims.xy(envs),
-                                               self.pass_radius, self.lookahead, self.tolerance[envs])
+                                               np.minimum(self.pass_radius, lookahead), lookahead, self.tolerance[envs])
         self.sims.set_goal(self.wps[envs, goal_i], envs)
 
     def reset(self, *, seed=None, options=None):

@@ -119,6 +119,7 @@ OPTION_RANGES: dict[str, Range] = {
     "success_radius": DISTANCE, "goal_radius": DISTANCE, "lookahead": DISTANCE, "lookaheads": DISTANCE,
     "pass_radius": DISTANCE, "hold_radius": DISTANCE0, "hold_clearance": DISTANCE,
     "corner_tolerance": DISTANCE0, "corner_tolerances": DISTANCE0, "route_corner_tolerances": DISTANCE0,
+    "route_lookaheads": DISTANCE,
     "stall_steps": STEPS0, "episode_length": STEPS,
     "episode_lengths": STEPS, "max_steps": STEPS, "steps": STEPS, "probe_steps": STEPS,
     "hold_steps": STEPS0, "route_hold_steps": STEPS0,

@@ -612,6 +612,27 @@ def test_each_training_route_draws_its_corner_tolerance_and_one_tolerance_draws_
     np.testing.assert_allclose(two.sims.goals[:2], xy + [[1.0, 0.3], [1.8, 0.0]])
 
 
+def test_each_training_route_draws_its_lookahead_and_a_short_one_hands_the_waypoints_one_by_one():
+    from envs.routes import LOOKAHEAD, RouteGoals
+    one = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0)
+    same = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0, lookaheads=(LOOKAHEAD,))
+    two = RouteGoals(_maze_vec(8, random_starts=True), max_route_cells=5, seed=0, lookaheads=(2.0, 0.3))
+    for r in (one, same, two):
+        r.reset(seed=3)
+    np.testing.assert_array_equal(one.wps, same.wps)            # the route stream is the same as before
+    assert set(one.lookahead) == {LOOKAHEAD} and set(two.lookahead) == {2.0, 0.3}
+    # a straight route of 1 m legs, the torso 0.4 m short of its first waypoint: at 2 m the first counts
+    # as passed (within 0.5 m) and the goal is the farthest waypoint within 2 m; at 0.3 m the first is
+    # neither passed (0.3 m) nor skipped
+    xy = two.sims.xy()[:2]
+    legs = np.array([[0.4, 0.0], [1.4, 0.0], [2.4, 0.0]] + [[3.4, 0.0]] * (two.wps.shape[1] - 3))
+    two.wps[:2] = xy[:, None, :] + legs
+    two.last[:2], two.wp_i[:2], two.lookahead[:2], two.tolerance[:2] = 3, 0, [2.0, 0.3], 0.25
+    two._hand_on_goals(np.arange(two.num_envs))
+    np.testing.assert_array_equal(two.wp_i[:2], [1, 0])
+    np.testing.assert_allclose(two.sims.goals[:2], xy + [[1.4, 0.0], [0.4, 0.0]])
+
+
 def test_route_goals_follow_walkable_paths_and_chain_routes():
     from envs.ground_truth import ANT_BODY_RADIUS, wall_clearance
     from envs.routes import RouteGoals
