@@ -1,4 +1,4 @@
-"""Session-wide test setup.
+"""Test setup shared by every test module.
 
 MuJoCo picks its OpenGL backend when `mujoco` is first imported, so this must run before any test
 module imports it: on these headless machines only Mesa's software EGL works (shared REFERENCE,
