@@ -340,6 +340,9 @@ class QDArgs:
     torch_threads: int = 1
     checkpoint_every: int = 10
     """iterations between checkpoints (archive + trainer state)"""
+    snapshot_steps: tuple[int, ...] = (1_000_000, 2_000_000, 5_000_000, 10_000_000, 20_000_000)
+    """env-step counts at which the archive is also kept as snapshots/archive_<steps>.safetensors
+    (the first iteration that reaches each), for coverage-against-steps curves"""
 
 
 def run_folder(method: str, args: QDArgs, layout: Layout) -> Path:
@@ -383,8 +386,9 @@ def parse_qd_args(cls: type, method: str, description: str):
 
 class QDRun:
     """The run folder runs/<name>/ of a baseline: archive.safetensors (the elites, weights only),
-    state.pt (iteration, env steps, RNG states, method extras; loaded with weights_only=True) and
-    metrics.mcap. `resume` rebuilds the archive from its elites and continues the iteration count.
+    state.pt (iteration, env steps, RNG states, method extras; loaded with weights_only=True),
+    metrics.mcap and snapshots/archive_<steps>.safetensors (the archive when the budget passed each of
+    `snapshot_steps`). `resume` rebuilds the archive from its elites and continues the iteration count.
     """
 
     def __init__(self, method: str, args: QDArgs, emitter_batch: int | None = None):
@@ -416,6 +420,7 @@ class QDRun:
                                       batch_size=emitter_batch or args.batch_size, seed=args.seed + 1)
         self.lanes = make_lanes(L, min(args.slots, max(args.batch_size, args.init_batch)), args.nthread)
         self.iteration, self.env_steps, self.wall = 0, 0, 0.0
+        self.snapshot_dir = self.dir / "snapshots"
         self.state: dict = {}   # method extras (PGA-ME: critic, actor, replay buffer), from `extra_state()`
         self.extra_state = None
         if args.resume:
@@ -423,6 +428,7 @@ class QDRun:
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "args.json").write_text(json.dumps(asdict(args), indent=2, default=str) + "\n")
         self.log = McapLogger(self.dir / "metrics.mcap", resume=args.resume)
+        self._steps_at_last_tell = self.env_steps
         self._t0 = time.time() - self.wall
         self.bar = progress_bar(total=args.total_env_steps, initial=min(self.env_steps, args.total_env_steps),
                                 unit="step", unit_scale=True, desc=f"{method} {L.name}")
@@ -474,6 +480,13 @@ class QDRun:
                **(extra or {})}
         self.log.log("qd/iteration", row)
         self.bar.set_postfix(cov=f"{100 * row['coverage']:.1f}%", elites=row["num_elites"], it=self.iteration)
+        # a milestone passed after the last checkpoint is passed again by the resumed run, which
+        # replays the same iterations, so its snapshot is the same archive
+        for m in self.args.snapshot_steps:
+            if self._steps_at_last_tell < m <= self.env_steps:
+                self.snapshot_dir.mkdir(exist_ok=True)
+                save_archive(self.snapshot_dir / f"archive_{m}.safetensors", self.archive, self.meta())
+        self._steps_at_last_tell = self.env_steps
         if self.iteration % self.args.checkpoint_every == 0 or self.done:
             self.save()
 

@@ -147,7 +147,8 @@ OPTION_RANGES: dict[str, Range] = {
     "margin": Range(0, 100, integer=True), "trials": Range(1, 1000, integer=True),
     "min_successes": Range(1, 1000, integer=True), "trial_noise": Range(0, 10), "trial_shift": DISTANCE0,
     # baselines (baselines/map_elites.py, pga_me.py, dcg_me.py, qdpg.py)
-    "total_env_steps": Range(1, 10**12, integer=True), "iso_sigma": Range(0, 1e3), "line_sigma": Range(0, 1e3),
+    "total_env_steps": Range(1, 10**12, integer=True), "snapshot_steps": Range(1, 10**12, integer=True),
+    "iso_sigma": Range(0, 1e3), "line_sigma": Range(0, 1e3),
     "num_pg": COUNT, "critic_hidden": Range(1, 65_536, integer=True), "critic_lr": LEARNING_RATE,
     "actor_lr": LEARNING_RATE, "pg_lr": LEARNING_RATE, "discount": FRACTION, "tau": FRACTION,
     "policy_noise": Range(0, 100), "noise_clip": Range(0, 100), "policy_delay": COUNT, "td3_batch": SIMS,

@@ -108,7 +108,7 @@ def test_training_rollout_and_corrected_eval_agree(tiny_layout):
 
 def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--init-batch", "8", "--runs-dir", str(tmp_path),
-              "--run-name", "me", "--checkpoint-every", "1"]
+              "--run-name", "me", "--checkpoint-every", "1", "--snapshot-steps", "300", "900"]
     r = run_script("baselines/map_elites.py", *common, "--total-env-steps", "600")
     assert r.returncode == 0, r.stderr
     tensors, meta = load_archive(tmp_path / "me" / "archive.safetensors")
@@ -127,6 +127,14 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     assert meta2["iteration"] > first and meta2["env_steps"] >= 1200
     iterations = [m["iteration"] for t, _, m in read_messages(tmp_path / "me" / "metrics.mcap") if t == "qd/iteration"]
     assert iterations == list(range(1, meta2["iteration"] + 1))   # one log across the stop
+    # a snapshot at the first iteration past each milestone, the second one made by the resumed run
+    snaps = {m: load_archive(tmp_path / "me" / "snapshots" / f"archive_{m}.safetensors") for m in (300, 900)}
+    assert first < snaps[900][1]["iteration"] <= meta2["iteration"]
+    for m, (t, meta_m) in snaps.items():
+        assert m <= meta_m["env_steps"] < m + 8 * 40     # within one iteration of 8 episodes of <= 40 steps
+        # the archive only grows: every cell of a snapshot is still held later
+        assert {tuple(c) for c in t["cells"]} <= {tuple(c) for c in load_archive(
+            tmp_path / "me" / "archive.safetensors")[0]["cells"]}
 
     # the corrected evaluation takes the archive
     out = tmp_path / "cm.json"
