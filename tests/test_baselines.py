@@ -146,6 +146,20 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     assert row["train_env_steps"] == meta2["env_steps"] and 0 < row["coverage"] <= 1
     assert out.with_suffix(".md").exists()
 
+    # coverage against env steps: the snapshots evaluated, the final archive read from the table
+    cost = tmp_path / "cost.json"
+    cost.write_text(json.dumps({"gcrl": {"training": {"env_steps": 5000}, "planning": {}}}))
+    curves = tmp_path / "curves.json"
+    r = run_script("bench/budget_curves.py", "--env", str(tiny_layout), "--runs", str(tmp_path / "me"),
+                   "--num-evals", "2", "--table", str(out), "--cost", str(cost), "--out", str(curves))
+    assert r.returncode == 0, r.stderr
+    pts = json.loads(curves.read_text())["points"]["MAP-Elites"]
+    assert [p["env_steps"] for p in pts] == sorted({snaps[300][1]["env_steps"], snaps[900][1]["env_steps"],
+                                                    meta2["env_steps"]})
+    assert pts[-1]["coverage"] == row["coverage"] and "row of" in pts[-1]["source"]
+    assert all(p["num_evals"] == 2 and 0 < p["coverage"] <= 1 for p in pts[:-1])
+    assert curves.with_suffix(".png").stat().st_size > 0
+
 
 def test_sigterm_saves_the_run_and_its_whole_log(tiny_layout, tmp_path):
     import signal
