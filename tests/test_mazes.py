@@ -2,7 +2,6 @@
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,8 +11,7 @@ from envs.ascii_maze import map_to_layout_dict, parse_map
 from envs.generate import generate_layout, maze_rows
 from envs.ground_truth import reachable_cells, wall_clearance
 from envs.layout import layout_from_dict
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 SMALL = """# cell_size: 2
 1111

@@ -4,9 +4,8 @@ import re
 import subprocess
 import sys
 import tomllib
-from pathlib import Path
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 

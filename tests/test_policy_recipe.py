@@ -7,8 +7,8 @@ from pathlib import Path
 
 from policy import load_policy
 from policy_recipe import STAGES, Args, commands
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parent.parent
 TINY = "--num-envs 8 --num-steps 8 --num-minibatches 2 --update-epochs 1 --eval-goals 1 --nthread 1"
 
 

@@ -25,8 +25,7 @@ import ppo_goal
 from envs import UserError
 from mcap_log import McapLogger, read_messages
 from policy import Agent, CheckpointError, average, load_policy, save_policy, widen
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 # 8 envs x 16 steps per update; evaluation only on the first and the last iteration, 2 goals per distance.
 TINY = ["--num-envs", "8", "--num-steps", "16", "--eval-every", str(10**9), "--eval-goals", "2",

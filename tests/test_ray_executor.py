@@ -21,8 +21,8 @@ from baselines.elites import MLPPolicies, save_archive
 from envs import UserError, load_layout
 from envs.validation import check_args
 from ray_executor import RAY_OPTION_RANGES, RayExecutor
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ("objective", "final_xy", "fell", "flipped", "arrival", "flip_step", "final_z")
 
 

@@ -18,8 +18,8 @@ from planner.edge_costs import EdgeCosts
 from planner.recipes import RECIPES
 from route_following import FOLLOW_RULES
 from test_planner import StraightLineRunner, small_layout, truth_graph, uneven
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "golden"
 COMPARED = ("index", "dist", "parent", "path", "frame", "corner_tolerance", "start_seed", "route_trials")
 # the flags `make reproduce` passed before the recipes, and the paper's rule as issues 52 and 53 give it

@@ -1,6 +1,5 @@
 """Rendering a few frames, and the results page built from the committed results/."""
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,8 +8,7 @@ import report
 from envs import load_layout
 from route_following import Route
 from policy import Agent
-
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 
 def test_render_frames_are_images():

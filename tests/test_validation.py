@@ -23,8 +23,8 @@ from envs.ascii_maze import parse_map
 from envs.layout import LAYOUT_DIR, MAX_ARCHIVE_CELLS, Layout, layout_from_dict
 from envs.plans import FRAME_NAMES, check_plan, read_plan
 from envs.validation import OPTION_RANGES, Range, check_args, numeric_options, refuse_overwrite
+from helpers import ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = settings(max_examples=150, derandomize=True, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 TRAP_PLAN = ROOT / "results" / "plan_ant_trap.json"
