@@ -450,25 +450,21 @@ def main() -> None:
         if run.archive.empty:
             offspring = run.emitter.ask()        # the random initial networks
         else:
-            t0 = time.time()
             targets = run.archive.sample_elites(args.actor_batch)["measures"] + run.rng.normal(size=(args.actor_batch, 2)) * sigma
             scaled = scale_descriptors(layout, targets)
             actor_res = run.evaluate(scaled, transitions=True, policies=ConditionedActor(learner.actor_net, learner.actor))
             buffer.add(label_transitions(actor_res, layout, scaled))
-            t1 = time.time()
+            t0 = time.perf_counter()       # the actor's rollouts are counted in time/rollout_s
             extra = learner.train(buffer)
-            t2 = time.time()
+            t1 = time.perf_counter()
             parents = run.archive.sample_elites(args.num_pg)
             offspring = np.concatenate([run.emitter.ask(), learner.pg_variation(
                 parents["solution"], scale_descriptors(layout, parents["measures"]), buffer, args.grad_threads)])
-            t3 = time.time()
             extra.update({"actor/distance_to_target": float(np.linalg.norm(actor_res["descriptor"] - targets, axis=1).mean()),
                           "actor/fitness": float(actor_res["fitness"].mean()), "actor/env_steps": int(actor_res["env_steps"]),
-                          "seconds/actor_rollouts": t1 - t0, "seconds/critic": t2 - t1, "seconds/pg_variation": t3 - t2})
-        t4 = time.time()
+                          "time/critic_s": t1 - t0, "time/gradient_s": time.perf_counter() - t0})
         res = run.evaluate(offspring, transitions=True)
         buffer.add(label_transitions(res, layout))
-        extra["seconds/offspring_rollouts"] = time.time() - t4
         run.tell(offspring, res, extra)
     run.loop(iterate)
 

@@ -428,7 +428,7 @@ class QDRun:
         self.dir.mkdir(parents=True, exist_ok=True)
         (self.dir / "args.json").write_text(json.dumps(asdict(args), indent=2, default=str) + "\n")
         self.log = McapLogger(self.dir / "metrics.mcap", resume=args.resume)
-        self._steps_at_last_tell = self.env_steps
+        self._steps_at_last_tell, self._rollout_s = self.env_steps, 0.0
         self._t0 = time.time() - self.wall
         self.bar = progress_bar(total=args.total_env_steps, initial=min(self.env_steps, args.total_env_steps),
                                 unit="step", unit_scale=True, desc=f"{method} {L.name}")
@@ -460,14 +460,18 @@ class QDRun:
     def evaluate(self, params: np.ndarray, transitions: bool = False, policies=None) -> dict:
         """Evaluate offspring (n, D), one episode each; adds their env steps to the budget. `policies`:
         what runs them, if not the archive's MLPs (anything with MLPPolicies' `act`)."""
+        t0 = time.perf_counter()
         res = evaluate_policies(self.lanes, policies or self.policies, params, self.rng.integers(2**31, size=len(params)),
                                 transitions)
+        self._rollout_s += time.perf_counter() - t0
         self.env_steps += res["env_steps"]
         self.bar.update(res["env_steps"])
         return res
 
     def tell(self, params: np.ndarray, res: dict, extra: dict | None = None) -> None:
-        """Insert evaluated offspring, count the iteration, log, and checkpoint when due."""
+        """Insert evaluated offspring, count the iteration, log, and checkpoint when due. The log row
+        holds `extra` (a method's own numbers, its gradient work's seconds as time/gradient_s) and
+        time/rollout_s, the seconds of every `evaluate` of the iteration."""
         add_info = self.archive.add(params, res["fitness"], res["descriptor"])
         self.emitter.tell(params, res["fitness"], res["descriptor"], add_info)
         self.iteration += 1
@@ -477,7 +481,8 @@ class QDRun:
                "qd_score": float(s.qd_score) if s.num_elites else 0.0,
                "best": float(s.obj_max + self.offset) if s.num_elites else 0.0,
                "new_cells": int((add_info["status"] == 2).sum()), "improved": int((add_info["status"] == 1).sum()),
-               **(extra or {})}
+               "time/rollout_s": self._rollout_s, **(extra or {})}
+        self._rollout_s = 0.0
         self.log.log("qd/iteration", row)
         self.bar.set_postfix(cov=f"{100 * row['coverage']:.1f}%", elites=row["num_elites"], it=self.iteration)
         # a milestone passed after the last checkpoint is passed again by the resumed run, which

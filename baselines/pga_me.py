@@ -339,10 +339,9 @@ def main() -> None:
             parents = run.archive.sample_elites(args.num_pg - 1)["solution"]
             offspring = np.concatenate([run.emitter.ask(), td3.pg_variation(parents, buffer, args.grad_threads),
                                         td3.actor.detach().numpy()])
-        t1 = time.perf_counter()
+        extra["time/gradient_s"] = time.perf_counter() - t0
         res = run.evaluate(offspring, transitions=True)
         buffer.add(res)
-        extra |= {"time/gradient_s": t1 - t0, "time/rollout_s": time.perf_counter() - t1}
         run.tell(offspring, res, extra)
     run.loop(iterate)
 

@@ -223,12 +223,11 @@ def main() -> None:
                                             lambda: diversity.pg_variation(d_parents, buffer, each)], threads)
             offspring = np.concatenate([q_moved, quality.actor.detach().numpy(), d_moved,
                                         diversity.actor.detach().numpy(), run.emitter.ask()])
-        t1 = time.perf_counter()
+        extra["time/gradient_s"] = time.perf_counter() - t0
         res = run.evaluate(offspring, transitions=True)
         buffer.add(res)
         joined = novelty.insert(state_descriptors(res["obs"], run.layout))
-        extra |= {"novelty/joined": joined, "novelty/size": novelty.size,
-                  "time/gradient_s": t1 - t0, "time/rollout_s": time.perf_counter() - t1}
+        extra |= {"novelty/joined": joined, "novelty/size": novelty.size}
         run.tell(offspring, res, extra)
     run.loop(iterate)
 

@@ -125,8 +125,11 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     assert r.returncode == 0, r.stderr
     _, meta2 = load_archive(tmp_path / "me" / "archive.safetensors")
     assert meta2["iteration"] > first and meta2["env_steps"] >= 1200
-    iterations = [m["iteration"] for t, _, m in read_messages(tmp_path / "me" / "metrics.mcap") if t == "qd/iteration"]
-    assert iterations == list(range(1, meta2["iteration"] + 1))   # one log across the stop
+    rows = [m for t, _, m in read_messages(tmp_path / "me" / "metrics.mcap") if t == "qd/iteration"]
+    assert [m["iteration"] for m in rows] == list(range(1, meta2["iteration"] + 1))   # one log across the stop
+    # each row times its rollouts, within the wall time between rows
+    walls = [0.0] + [m["wall_time_s"] for m in rows]
+    assert all(0 < m["time/rollout_s"] <= walls[i + 1] - walls[i] + 0.5 for i, m in enumerate(rows) if i != first)
     # a snapshot at the first iteration past each milestone, the second one made by the resumed run
     snaps = {m: load_archive(tmp_path / "me" / "snapshots" / f"archive_{m}.safetensors") for m in (300, 900)}
     assert first < snaps[900][1]["iteration"] <= meta2["iteration"]
