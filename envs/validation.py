@@ -127,7 +127,7 @@ OPTION_RANGES: dict[str, Range] = {
     # evaluation (eval_corrected.py and the bench tools built on it)
     "num_evals": Range(1, 100_000, integer=True), "evals": Range(0, 100_000, integer=True),
     "first_evals": Range(1, 100_000, integer=True), "routes": COUNT, "min_cells": COUNT0, "top": COUNT,
-    "every": COUNT, "walks": COUNT, "num_goals": COUNT, "goals": COUNT, "eval_goals": COUNT,
+    "every": COUNT, "walks": COUNT, "iterations": COUNT, "num_goals": COUNT, "goals": COUNT, "eval_goals": COUNT,
     # training (ppo_goal.py)
     "total_timesteps": Range(1, 10**12, integer=True), "learning_rate": LEARNING_RATE,
     "num_steps": STEPS, "gamma": FRACTION, "gae_lambda": FRACTION, "num_minibatches": COUNT,
