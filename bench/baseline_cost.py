@@ -13,6 +13,7 @@ Writes bench/results/baseline_cost_<env>.json. Run it on an otherwise idle machi
 """
 from __future__ import annotations
 
+import importlib
 import json
 import subprocess
 import sys
@@ -61,6 +62,14 @@ def cost_per_million(rows: list[dict]) -> dict:
             "hours_at": {f"{b // 1_000_000}M": wall * per * b / 1e6 / 3600 for b in BUDGETS}}
 
 
+def default_args(method: str):
+    """The method's command-line defaults (its reference settings): its script's Args dataclass."""
+    if method == "map_elites":
+        from baselines.elites import QDArgs
+        return QDArgs()
+    return importlib.import_module(f"baselines.{method}").Args()
+
+
 def run_method(method: str, env: str, env_steps: int, folder: Path) -> list[dict]:
     cmd = [sys.executable, f"baselines/{method}.py", "--env", env, "--total-env-steps", str(env_steps),
            "--runs-dir", str(folder), "--run-name", method, "--checkpoint-every", str(10**6)]
@@ -81,9 +90,8 @@ def main() -> None:
     result = {"env": layout.name, "date": time.strftime("%Y-%m-%d"), "methods": {}}
     with tempfile.TemporaryDirectory(dir=ROOT / "runs" if (ROOT / "runs").is_dir() else None) as tmp:
         for method in args.methods:
-            # every script's defaults: 256 random networks first, then batches of 256 offspring (DCG-ME:
-            # and 256 rollouts of its actor)
-            env_steps = 256 * L * (1 + args.iterations * (2 if method == "dcg_me" else 1))
+            d = default_args(method)     # its random first batch, then offspring (and DCG-ME's actor rollouts)
+            env_steps = L * (d.init_batch + args.iterations * (d.batch_size + getattr(d, "actor_batch", 0)))
             rows = run_method(method, args.env, env_steps, Path(tmp))
             result["methods"][method] = cost_per_million(rows)
             c = result["methods"][method]["per_1m_env_steps_s"]

@@ -25,6 +25,7 @@ import tyro
 
 from baselines.elites import load_archive
 from envs import UserError, load_layout, run_cli
+from envs.plans import read_plan
 from envs.validation import check_args, read_text
 from policy import atomic_write
 
@@ -69,6 +70,12 @@ def snapshot_paths(run: Path) -> list[Path]:
     return [*snaps, final]
 
 
+def point(method: str, env_steps: int, row: dict, source: str) -> dict:
+    """One point of a curve: a table row's (or an evaluation's) coverage and DEM at `env_steps`."""
+    return {"method": method, "env_steps": int(env_steps), "coverage": row["coverage"], "dem": row["dem"],
+            "num_evals": row["num_evals"], "seed": row.get("seed"), "source": source}
+
+
 def evaluate_archive(path: Path, num_evals: int, seed: int) -> dict:
     """Corrected coverage and DEM of one archive, as `eval_corrected.py --archive` scores it."""
     import eval_corrected as ec
@@ -77,8 +84,7 @@ def evaluate_archive(path: Path, num_evals: int, seed: int) -> dict:
         ec.parse_args(["--archive", str(path)]))
     res = evaluate_units(controller, layout, targets, num_evals, success_radius=radius, seed=seed)
     metrics, _, _ = ec.corrected_metrics(layout, cells, res)
-    return {"method": method, "env_steps": source["train_env_steps"], "coverage": metrics["coverage"],
-            "dem": metrics["dem"], "num_evals": num_evals, "seed": seed, "source": str(path)}
+    return point(method, source["train_env_steps"], {**metrics, "num_evals": num_evals, "seed": seed}, str(path))
 
 
 def gcrl_points(table: dict, cost: dict) -> dict:
@@ -92,10 +98,9 @@ def gcrl_points(table: dict, cost: dict) -> dict:
     for method, row in table.items():
         if not method.startswith(GCRL_PREFIX) or not row.get("plan") or not Path(row["plan"]).is_file():
             continue
-        plan = planning_cost(read_json(row["plan"], "a GCRL row's plan"), row["plan"])
-        points[method] = [{"method": method, "env_steps": int(training + plan["env_steps"] + plan["walk_env_steps"]),
-                           "coverage": row["coverage"], "dem": row["dem"], "num_evals": row["num_evals"],
-                           "seed": row.get("seed"), "source": f"{method} row of the table, plan {row['plan']}"}]
+        plan = planning_cost(read_plan(row["plan"]), row["plan"])
+        points[method] = [point(method, training + plan["env_steps"] + plan["walk_env_steps"], row,
+                                f"{method} row of the table, plan {row['plan']}")]
     return points
 
 
@@ -147,9 +152,7 @@ def main() -> None:
                 continue
             row = table.get(meta["method"]) if path.name == "archive.safetensors" else None
             if row is not None and row.get("train_env_steps") == meta["env_steps"]:
-                pts.append({"method": meta["method"], "env_steps": meta["env_steps"], "coverage": row["coverage"],
-                            "dem": row["dem"], "num_evals": row["num_evals"], "seed": row.get("seed"),
-                            "source": f"{meta['method']} row of {args.table}"})
+                pts.append(point(meta["method"], meta["env_steps"], row, f"{meta['method']} row of {args.table}"))
             else:
                 print(f"{path}: {meta['env_steps']:,} env steps, {args.num_evals} evaluations per cell")
                 pts.append(evaluate_archive(path, args.num_evals, args.seed))
