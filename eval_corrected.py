@@ -350,14 +350,15 @@ def archive_units(args: Args):
              "train_iterations": meta["iteration"]}, None)
 
 
-def read_metrics_table(path) -> dict:
-    """The metrics JSON at `path` (`--out`), whose rows a run merges with its own."""
+def read_metrics_table(path, flag: str = "--out") -> dict:
+    """The metrics JSON at `path` (the file given to `flag`): {layout: {method: row}}, the table
+    whose rows a run merges with its own."""
     try:
-        table = json.loads(read_text(path, "--out"))
+        table = json.loads(read_text(path, flag))
     except json.JSONDecodeError as e:
-        raise UserError(f"--out {path} exists and is not a metrics JSON ({e}); give another --out") from None
+        raise UserError(f"{flag} {path} is not a metrics JSON ({e}); give another {flag}") from None
     if not isinstance(table, dict) or not all(isinstance(v, dict) for v in table.values()):
-        raise UserError(f"--out {path} exists and is not a metrics JSON (an object of layouts' rows); give another --out")
+        raise UserError(f"{flag} {path} is not a metrics JSON (an object of layouts' rows); give another {flag}")
     return table
 
 

@@ -24,3 +24,7 @@ Analysis of plans, evaluations and policies:
     exact_gap         the parallel planner's distances against exact Dijkstra's
     wall_clearance    how close the torso gets to a wall: the body radius of envs.ground_truth
 """
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+"""The repository's root: the scripts' default inputs and outputs are named from it."""

@@ -24,12 +24,12 @@ from pathlib import Path
 
 import tyro
 
+from bench import ROOT
 from envs import UserError, load_layout, run_cli
 from envs.validation import check_args
 from mcap_log import read_messages
 from policy import atomic_write
 
-ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("map_elites", "pga_me", "dcg_me", "qdpg")
 BUDGETS = (10_000_000, 20_000_000, 50_000_000)
 

@@ -21,11 +21,11 @@ import numpy as np
 import torch
 
 from baselines.elites import MLPPolicies, evaluate_policies, make_lanes
+from bench import ROOT
 from bench.bench_planner import CEILING, ceilings
 from envs import AntGoalSims, load_layout
 from policy import atomic_write
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

@@ -35,11 +35,10 @@ import numpy as np
 import tyro
 from mujoco import rollout
 
-ROOT = Path(__file__).resolve().parent.parent
-
-from envs import ACT_DIM, AntGoalEnv, AntGoalVectorEnv, load_layout, run_cli  # noqa: E402
-from envs.model import FRAME_SKIP, build_model  # noqa: E402
-from envs.validation import check_args  # noqa: E402
+from bench import ROOT
+from envs import ACT_DIM, AntGoalEnv, AntGoalVectorEnv, load_layout, run_cli
+from envs.model import FRAME_SKIP, build_model
+from envs.validation import check_args
 
 OUT = ROOT / "bench" / "results" / "bench_env.json"
 NPOOL = 8      # distinct random action batches, cycled, so that drawing them is not timed

@@ -16,12 +16,12 @@ from pathlib import Path
 
 import torch
 
+from bench import ROOT
 from bench.bench_planner import CEILING, between_ceilings
 from eval_corrected import open_plan
 from route_following import evaluate_routes, routes_from_plan
 from policy import atomic_write
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench import ROOT
 from bench.bench_env import native_stepper, raw_stepper, rollout_stepper, timed
 import dijkstra_planner as dp
 from envs import AntGoalSims, load_layout
@@ -26,7 +27,6 @@ from planner.edge_costs import EdgeCosts
 from planner.recipes import RECIPES
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 CEILING = "rollout_2threads"   # the denominator of every fraction: MuJoCo's rollout of 256 sims on 2 threads

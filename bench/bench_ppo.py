@@ -50,14 +50,13 @@ import numpy as np
 import torch
 import tyro
 
-ROOT = Path(__file__).resolve().parents[1]
-
-import ppo_goal  # noqa: E402
-from bench.bench_env import native_stepper, rollout_stepper, timed  # noqa: E402
-from envs import load_layout, run_cli  # noqa: E402
-from envs.model import FRAME_SKIP, build_model  # noqa: E402
-from envs.validation import check_args  # noqa: E402
-from mcap_log import read_messages  # noqa: E402
+from bench import ROOT
+import ppo_goal
+from bench.bench_env import native_stepper, rollout_stepper, timed
+from envs import load_layout, run_cli
+from envs.model import FRAME_SKIP, build_model
+from envs.validation import check_args
+from mcap_log import read_messages
 
 TARGET_VS_SB3 = 10.0
 TARGET_VS_CEILING = 0.7

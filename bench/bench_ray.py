@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench import ROOT
 from eval_corrected import open_plan
 from policy import atomic_write
 from route_following import evaluate_routes, routes_from_plan
 
-ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ("objective", "final_xy", "fell", "flipped", "arrival", "flip_step", "final_z")
 WORKLOADS = {"ant_maze table": (69_000, 3000), "ant_trap route walks": (136_050, 250)}   # episodes, steps each
 CORES = (16, 64, 256)

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import tyro
 
+import eval_corrected as ec
 from baselines.elites import load_archive
 from envs import UserError, load_layout, run_cli
 from envs.plans import read_plan
@@ -78,7 +79,6 @@ def point(method: str, env_steps: int, row: dict, source: str) -> dict:
 
 def evaluate_archive(path: Path, num_evals: int, seed: int) -> dict:
     """Corrected coverage and DEM of one archive, as `eval_corrected.py --archive` scores it."""
-    import eval_corrected as ec
     from route_following import evaluate_units
     method, layout, controller, cells, targets, radius, source, _ = ec.archive_units(
         ec.parse_args(["--archive", str(path)]))
@@ -140,7 +140,7 @@ def main() -> None:
     args = check_args(tyro.cli(Args), inputs=("table", "cost"), outputs=("out",))
     layout = load_layout(args.env)
     out = Path(args.out or f"results/budget_curves_{layout.name}.json")
-    table = read_json(args.table, "--table").get(layout.name, {})
+    table = ec.read_metrics_table(args.table, "--table").get(layout.name, {})
     points: dict = read_json(out, "--out")["points"] if out.exists() else {}
     for run in map(Path, args.runs):
         for path in snapshot_paths(run):

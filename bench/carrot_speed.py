@@ -20,11 +20,11 @@ import numpy as np
 import torch
 import tyro
 
+from bench import ROOT
 from envs import AntGoalSims, load_layout, run_cli
 from envs.validation import check_args
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

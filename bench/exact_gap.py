@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bench import ROOT
 import dijkstra_planner as dp
 from envs import AntGoalSims, load_layout
 from planner.edge_costs import EdgeCosts
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def incoming_probes(journal: Path, layout) -> tuple[np.ndarray, np.ndarray]:

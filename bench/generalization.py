@@ -18,13 +18,13 @@ from pathlib import Path
 
 import tyro
 
+from bench import ROOT
 from envs import load_layout, run_cli
 from envs.generate import generate_layout
 from envs.ground_truth import ANT_BODY_RADIUS, SLIM_BODY_RADIUS, reachable_cells
 from envs.validation import check_args
 from policy import atomic_write, read_policy_meta
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

@@ -17,12 +17,12 @@ from pathlib import Path
 import tyro
 
 from baselines.elites import load_archive
+from bench import ROOT
 from envs import UserError, run_cli
 from envs.validation import check_args
 from mcap_log import read_messages
 from policy import atomic_write
 
-ROOT = Path(__file__).resolve().parents[1]
 
 FRACTIONS = (0.5, 0.9, 1.0)
 

@@ -19,13 +19,13 @@ import numpy as np
 import torch
 import tyro
 
+from bench import ROOT
 from bench.carrot_speed import carrot_run
 from envs import run_cli
 from envs.symmetry import FRAMES, FramedAgent
 from envs.validation import check_args
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

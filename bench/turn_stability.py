@@ -25,6 +25,7 @@ import numpy as np
 import torch
 import tyro
 
+from bench import ROOT
 from envs import load_layout, run_cli
 from bench.upset_places import print_turn_table, turn_table
 from envs.symmetry import IDENTITY
@@ -32,7 +33,6 @@ from envs.validation import check_args
 from route_following import Route, evaluate_routes
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
 @dataclass

@@ -20,13 +20,13 @@ import numpy as np
 import torch
 import tyro
 
+from bench import ROOT
 from envs import AntGoalSims, run_cli
 from envs.ground_truth import wall_clearance
 from envs.layout import layout_from_dict
 from envs.validation import check_args
 from policy import atomic_write, load_policy
 
-ROOT = Path(__file__).resolve().parents[1]
 
 WALL_FACE_X = 2.5
 

@@ -229,3 +229,24 @@ def test_bad_archive_one_line(tmp_path):
             load_archive(path)
         r = run_script("eval_corrected.py", "--archive", str(path))
         assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_random_policies_draw_fresh_networks_and_resume_to_the_same_archive(tiny_layout, tmp_path):
+    """The random-policy floor: every iteration new networks; stopped and resumed, the same run."""
+    common = ["--env", str(tiny_layout), "--batch-size", "8", "--runs-dir", str(tmp_path), "--checkpoint-every", "1"]
+    r = run_script("baselines/random_policies.py", *common, "--run-name", "whole", "--total-env-steps", "900")
+    assert r.returncode == 0, r.stderr
+    for steps, extra in (("400", []), ("900", ["--resume"])):
+        r = run_script("baselines/random_policies.py", *common, "--run-name", "split", "--total-env-steps", steps, *extra)
+        assert r.returncode == 0, r.stderr
+    whole, meta = load_archive(tmp_path / "whole" / "archive.safetensors")
+    split, meta2 = load_archive(tmp_path / "split" / "archive.safetensors")
+    assert meta["method"] == "Random policies" and meta["iteration"] >= 3
+    assert (meta["iteration"], meta["env_steps"]) == (meta2["iteration"], meta2["env_steps"])
+    for k in whole:
+        np.testing.assert_array_equal(whole[k], split[k])
+    # no variation: every elite is a network as drawn, LeCun-uniform weights and zero biases
+    pol = MLPPolicies()
+    first_bias = whole["solutions"][:, 29 * 128:29 * 128 + 128]
+    assert np.all(first_bias == 0) and np.abs(whole["solutions"][:, :29 * 128]).max() <= np.sqrt(3 / 29)
+    assert len({s.tobytes() for s in whole["solutions"]}) == len(whole["solutions"]) and pol.dim == whole["solutions"].shape[1]
