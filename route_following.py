@@ -85,8 +85,9 @@ FOLLOW_RULES = {
     # the paper's rule: the waypoints one by one, each passed within the success radius, the mean action
     "paper": FollowRule(lookahead=None, pass_radius=None),
     "trap": FollowRule(),
-    # the maze's 3000-step episodes: an ant stalled for 2 s samples until it moves; wall-side cells held off the wall
-    "maze": FollowRule(stall_steps=40, hold_clearance=0.75),
+    # the maze's 3000-step episodes: an ant stalled for 2 s samples until it moves. Nothing reads the
+    # wall map: `hold_clearance` does (envs.ground_truth.hold_point), so no recipe sets it
+    "maze": FollowRule(stall_steps=40),
 }
 
 

@@ -133,7 +133,9 @@ def test_a_plan_made_before_the_recipes_is_followed_by_todays_defaults_or_the_re
     assert source["follow"] == "default" and len(cells) > 900
     maze = str(ROOT / "results" / "plan_ant_maze.json")
     _, _, controller, _, _, _, source, _ = ec.plan_units(ec.parse_args(["--plan", maze, "--recipe", "maze"]))
-    assert controller.stall_steps == 40 and source["hold_clearance"] == 0.75 and source["held_off_walls"] > 0
+    assert controller.stall_steps == 40 and "hold_clearance" not in source      # no recipe reads the wall map
+    _, _, _, _, _, _, source, _ = ec.plan_units(ec.parse_args(["--plan", maze, "--recipe", "maze", "--hold-clearance", "0.75"]))
+    assert source["hold_clearance"] == 0.75 and source["held_off_walls"] > 0
 
 
 def test_paper_episode_keeps_the_cells_whose_path_fits_the_episode():
