@@ -6,7 +6,8 @@ A baseline run keeps its archive at 1, 2, 5, 10 and 20M env steps (`--snapshot-s
 baselines/elites.py, in runs/<run>/snapshots/); each snapshot is re-evaluated here by the corrected
 protocol (eval_corrected.py) with `--num-evals` evaluations per cell. The curve ends at the run's final
 archive, whose point is its row of `--table` (the release table's 50 evaluations) when that row was made
-from an archive of the same env steps, and is evaluated here with `--num-evals` otherwise. The GCRL rows of
+from an archive of the same env steps, and is evaluated here with `--num-evals` otherwise; a snapshot
+taken at the last iteration is that archive. DCG-ME's policy archive is a point of its own row. The GCRL rows of
 `--table` are drawn as points at their total cost: the policy's training (`--cost`, bench/search_cost.py)
 plus the probes and walks of the row's own plan.
 
@@ -62,13 +63,15 @@ def read_json(path: str | Path, what: str) -> dict:
 
 
 def snapshot_paths(run: Path) -> list[Path]:
-    """The run's snapshots in env-step order, then its final archive."""
-    snaps = sorted(run.glob("snapshots/archive_*.safetensors"),
-                   key=lambda p: int(re.fullmatch(r"archive_(\d+)", p.stem).group(1)))
+    """The run's final archives (archive.safetensors, then any other *_archive.safetensors such as
+    DCG-ME's policy archive), then its snapshots in env-step order. The finals come first: a snapshot
+    taken at the last iteration is the final archive, whose point is its table row."""
     final = run / "archive.safetensors"
     if not final.is_file():
         raise UserError(f"{run} holds no archive.safetensors (give a baseline's run folder)")
-    return [*snaps, final]
+    snaps = sorted(run.glob("snapshots/archive_*.safetensors"),
+                   key=lambda p: int(re.fullmatch(r"archive_(\d+)", p.stem).group(1)))
+    return [final, *sorted(run.glob("*_archive.safetensors")), *snaps]
 
 
 def point(method: str, env_steps: int, row: dict, source: str) -> dict:
@@ -119,6 +122,7 @@ def plot(points: dict, env: str, png: Path) -> None:
         ax.set_xlabel("env steps")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
+    ax_cov.set_yscale("log")       # the baselines' few percent and the GCRL rows' tens on one axis
     ax_cov.set_title(f"{env}: corrected coverage against budget")
     ax_dem.set_title(f"{env}: descriptor error against budget")
     ax_cov.legend(fontsize=7)
@@ -148,11 +152,14 @@ def main() -> None:
             if meta["env"] != layout.name:
                 raise UserError(f"{path} is a run on {meta['env']}, not --env {layout.name}")
             pts = points.setdefault(meta["method"], [])
-            if any(p["env_steps"] == meta["env_steps"] for p in pts):
-                continue
-            row = table.get(meta["method"]) if path.name == "archive.safetensors" else None
-            if row is not None and row.get("train_env_steps") == meta["env_steps"]:
+            row = table.get(meta["method"]) if path.parent == run else None
+            if row is not None and row.get("train_env_steps") != meta["env_steps"]:
+                row = None                              # the row is of another archive of the method
+            if row is not None:           # read from the table, so always the table's current row
+                pts[:] = [p for p in pts if p["env_steps"] != meta["env_steps"]]
                 pts.append(point(meta["method"], meta["env_steps"], row, f"{meta['method']} row of {args.table}"))
+            elif any(p["env_steps"] == meta["env_steps"] for p in pts):
+                continue                  # evaluated before
             else:
                 print(f"{path}: {meta['env_steps']:,} env steps, {args.num_evals} evaluations per cell")
                 pts.append(evaluate_archive(path, args.num_evals, args.seed))

@@ -108,7 +108,7 @@ def test_training_rollout_and_corrected_eval_agree(tiny_layout):
 
 def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     common = ["--env", str(tiny_layout), "--batch-size", "8", "--init-batch", "8", "--runs-dir", str(tmp_path),
-              "--run-name", "me", "--checkpoint-every", "1", "--snapshot-steps", "300", "900"]
+              "--run-name", "me", "--checkpoint-every", "1", "--snapshot-steps", "300", "900", "1200"]
     r = run_script("baselines/map_elites.py", *common, "--total-env-steps", "600")
     assert r.returncode == 0, r.stderr
     tensors, meta = load_archive(tmp_path / "me" / "archive.safetensors")
@@ -159,6 +159,8 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     pts = json.loads(curves.read_text())["points"]["MAP-Elites"]
     assert [p["env_steps"] for p in pts] == sorted({snaps[300][1]["env_steps"], snaps[900][1]["env_steps"],
                                                     meta2["env_steps"]})
+    # the 1200-step snapshot is the last iteration's archive: its point is the table's row, not a re-evaluation
+    assert load_archive(tmp_path / "me" / "snapshots" / "archive_1200.safetensors")[1]["env_steps"] == meta2["env_steps"]
     assert pts[-1]["coverage"] == row["coverage"] and "row of" in pts[-1]["source"]
     assert all(p["num_evals"] == 2 and 0 < p["coverage"] <= 1 for p in pts[:-1])
     assert curves.with_suffix(".png").stat().st_size > 0
