@@ -20,6 +20,7 @@ the same episodes, seeds, objective, descriptor and archive code.
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import sys
@@ -338,7 +339,8 @@ def walked_routes(plan: dict) -> np.ndarray | None:
 
 def archive_units(args: Args):
     """The same for a baseline's archive: every elite is one unit, its target the centre of its cell
-    (no walked cells: None)."""
+    (no walked cells: None). The row records the file's SHA-256, which names the archive it scored
+    where the file itself is not kept (results/baselines/ keeps archives up to 20 MB)."""
     from baselines.elites import EliteController, archive_policies, load_archive
     tensors, meta = load_archive(args.archive)
     layout = layout_from_dict(meta["layout"], f"archive {args.archive}")
@@ -346,7 +348,8 @@ def archive_units(args: Args):
     targets = np.array([layout.cell_center(c) for c in cells]).reshape(-1, 2)
     controller = EliteController(archive_policies(meta), tensors["solutions"])
     return (meta["method"], layout, controller, cells, targets, layout.success_radius,
-            {"archive": args.archive, "train_env_steps": meta["env_steps"], "train_wall_time_s": meta["wall_time_s"],
+            {"archive": args.archive, "archive_sha256": hashlib.sha256(Path(args.archive).read_bytes()).hexdigest(),
+             "train_env_steps": meta["env_steps"], "train_wall_time_s": meta["wall_time_s"],
              "train_iterations": meta["iteration"]}, None)
 
 

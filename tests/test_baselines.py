@@ -1,4 +1,5 @@
 """MAP-Elites / PGA-ME baselines: batched policies, tiny runs, archive save/load, resume, re-evaluation."""
+import hashlib
 import json
 import subprocess
 import sys
@@ -147,6 +148,7 @@ def test_map_elites_fills_the_archive_and_resumes(tiny_layout, tmp_path):
     row = json.loads(out.read_text())["tiny_open"]["MAP-Elites"]
     assert row["evaluated_cells"] == len(load_archive(tmp_path / "me" / "archive.safetensors")[0]["cells"])
     assert row["train_env_steps"] == meta2["env_steps"] and 0 < row["coverage"] <= 1
+    assert row["archive_sha256"] == hashlib.sha256((tmp_path / "me" / "archive.safetensors").read_bytes()).hexdigest()
     assert out.with_suffix(".md").exists()
 
     # coverage against env steps: the snapshots evaluated, the final archive read from the table
