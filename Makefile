@@ -45,16 +45,17 @@ reproduce: $(STAMP)
 	for r in paper paper_episode; do $(BIN)/python eval_corrected.py --plan results/plan_ant_trap_$$r.json --out results/corrected_metrics.json --figures runs; done
 	$(BIN)/python report.py
 
-# the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 2.5 h on 2 cores)
+# the baselines' rows of results/corrected_metrics.md, with the budgets stated in README (about 4 h on 2 cores)
 baselines: $(STAMP)
 	$(BIN)/python baselines/map_elites.py --env ant_trap --total-env-steps 50000000   # its full budget (46 min)
 	$(BIN)/python baselines/pga_me.py --env ant_trap --total-env-steps 5000000 --batch-size 128 --num-pg 64 --critic-steps 100 --pg-steps 10 --pg-batch 64 --activation tanh   # the table's row: below QDax's settings (the defaults)
 	$(BIN)/python baselines/dcg_me.py --env ant_trap --total-env-steps 10000000   # its budget (39 min)
+	$(BIN)/python baselines/qdpg.py --env ant_trap --total-env-steps 10000000   # its budget (85 min)
 	$(BIN)/python baselines/random_policies.py --env ant_trap --total-env-steps 2000000   # the floor of the 2M learning check (11 min)
 	$(BIN)/python baselines/map_elites.py --env ant_maze --total-env-steps 5000000 --batch-size 64 --init-batch 128
 	$(BIN)/python baselines/pga_me.py --env ant_maze --total-env-steps 2500000 --batch-size 64 --num-pg 32 --init-batch 128 --critic-steps 100 --pg-steps 10 --pg-batch 64 --activation tanh
-	for a in map_elites_ant_trap_0/archive pga_me_ant_trap_0/archive dcg_me_ant_trap_0/archive dcg_me_ant_trap_0/policy_archive random_policies_ant_trap_0/archive; do $(BIN)/python eval_corrected.py --archive runs/$$a.safetensors --out results/corrected_metrics.json; done
-	$(BIN)/python bench/budget_curves.py --env ant_trap --runs runs/map_elites_ant_trap_0 runs/pga_me_ant_trap_0 runs/dcg_me_ant_trap_0 runs/random_policies_ant_trap_0
+	for a in map_elites_ant_trap_0/archive pga_me_ant_trap_0/archive dcg_me_ant_trap_0/archive dcg_me_ant_trap_0/policy_archive qdpg_ant_trap_0/archive random_policies_ant_trap_0/archive; do $(BIN)/python eval_corrected.py --archive runs/$$a.safetensors --out results/corrected_metrics.json; done
+	$(BIN)/python bench/budget_curves.py --env ant_trap --runs runs/map_elites_ant_trap_0 runs/pga_me_ant_trap_0 runs/dcg_me_ant_trap_0 runs/qdpg_ant_trap_0 runs/random_policies_ant_trap_0
 	for r in map_elites_ant_maze_0 pga_me_ant_maze_0; do $(BIN)/python eval_corrected.py --archive runs/$$r/archive.safetensors --num-evals 3 --out results/corrected_metrics.json; done
 
 # what each method spent on its archive (results/search_cost.*, from the committed results/baselines/), the new mazes

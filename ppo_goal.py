@@ -129,7 +129,9 @@ class Args:
     nthread: int = 2
     """threads stepping the sims"""
     torch_threads: int = 1
-    """torch intra-op threads (the sims' threads already fill the cores)"""
+    """torch intra-op threads while collecting (the sims' threads already fill the cores)"""
+    update_threads: int = 2
+    """torch intra-op threads during the update, when the sims stand idle"""
 
     # Bookkeeping
     checkpoint_every: int = 10
@@ -421,6 +423,7 @@ def main() -> None:
             minibatch_size = max(1, n // args.num_minibatches)
 
             clipfracs = []
+            torch.set_num_threads(args.update_threads)
             for epoch in range(args.update_epochs):
                 perm = torch.randperm(n)
                 for start in range(0, n - minibatch_size + 1, minibatch_size):
@@ -459,6 +462,7 @@ def main() -> None:
                 if args.target_kl is not None and approx_kl > args.target_kl:
                     break
 
+            torch.set_num_threads(args.torch_threads)
             # The normaliser moves once per iteration, after the update, so that the log-probs of a
             # rollout are recomputed under the statistics they were sampled with.
             agent.update_obs_stats(obs.reshape(-1, obs.shape[-1]))

@@ -140,7 +140,7 @@ def ours(iterations: int, num_envs: int, nthread: int) -> dict:
     return {"steps_per_second": len(timed) * batch / seconds, "iterations_timed": len(timed),
             "batch": batch, "collect_fraction": float(np.mean([m["collect_fraction"] for m in timed])),
             "per_iteration_sps": [round(m["steps_per_second"]) for m in updates], "wall_s_incl_eval": wall,
-            "torch_threads": ours_threads}
+            "torch_threads": ours_threads, "update_threads": ppo_goal.Args().update_threads}
 
 
 def sb3(steps: int, torch_threads: int) -> dict:

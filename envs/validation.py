@@ -114,7 +114,7 @@ PIXELS = Range(16, 8192, integer=True)
 # script is declared here or there.
 OPTION_RANGES: dict[str, Range] = {
     # shared
-    "seed": SEED, "nthread": THREADS, "torch_threads": THREADS, "batch": SIMS, "batch_size": SIMS,
+    "seed": SEED, "nthread": THREADS, "torch_threads": THREADS, "update_threads": THREADS, "batch": SIMS, "batch_size": SIMS,
     "num_envs": SIMS, "envs": SIMS, "ants": SIMS, "slots": SIMS, "init_batch": SIMS,
     "success_radius": DISTANCE, "goal_radius": DISTANCE, "lookahead": DISTANCE, "lookaheads": DISTANCE,
     "pass_radius": DISTANCE, "hold_radius": DISTANCE0, "hold_clearance": DISTANCE,
