@@ -251,7 +251,8 @@ def write_table(metrics_json: dict, path: Path) -> None:
                 "-" if m["best"] is None else f"{m['best']:.0f}", "-" if m["dem"] is None else f"{m['dem']:.2f}"]
 
     lines = []
-    methods = sorted({m for env in cols for m in metrics_json.get(env, {})}, key=lambda m: (m != METHOD, not m.startswith(METHOD), m))   # the GCRL rows first
+    methods = sorted({m for env in cols for m in metrics_json.get(env, {})},
+                     key=lambda m: (m != METHOD, not m.startswith(METHOD), m))      # the GCRL rows first
     for method in methods:
         cells = sum((ours(metrics_json.get(env, {}).get(method)) for env in cols), [])
         lines.append(f"| {method} (ours, MuJoCo) | " + " | ".join(cells) + " |")

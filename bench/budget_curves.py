@@ -153,9 +153,7 @@ def main() -> None:
                 raise UserError(f"{path} is a run on {meta['env']}, not --env {layout.name}")
             pts = points.setdefault(meta["method"], [])
             row = table.get(meta["method"]) if path.parent == run else None
-            if row is not None and row.get("train_env_steps") != meta["env_steps"]:
-                row = None                              # the row is of another archive of the method
-            if row is not None:           # read from the table, so always the table's current row
+            if row is not None and row.get("train_env_steps") == meta["env_steps"]:   # the table's current row
                 pts[:] = [p for p in pts if p["env_steps"] != meta["env_steps"]]
                 pts.append(point(meta["method"], meta["env_steps"], row, f"{meta['method']} row of {args.table}"))
             elif any(p["env_steps"] == meta["env_steps"] for p in pts):
