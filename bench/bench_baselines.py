@@ -27,7 +27,6 @@ from envs import AntGoalSims, load_layout
 from policy import atomic_write
 
 
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--layouts", nargs="+", default=["ant_trap"])

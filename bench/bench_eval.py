@@ -23,7 +23,6 @@ from route_following import evaluate_routes, routes_from_plan
 from policy import atomic_write
 
 
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--plan", default=str(ROOT / "results" / "plan_ant_trap.json"), help="the plan whose routes are walked")

@@ -28,7 +28,6 @@ from planner.recipes import RECIPES
 from policy import atomic_write, load_policy
 
 
-
 CEILING = "rollout_2threads"   # the denominator of every fraction: MuJoCo's rollout of 256 sims on 2 threads
 
 

@@ -26,7 +26,6 @@ from envs.validation import check_args
 from policy import atomic_write, load_policy
 
 
-
 @dataclass
 class Args:
     ckpts: tuple[str, ...] = ("results/policy.safetensors",)

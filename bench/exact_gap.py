@@ -28,7 +28,6 @@ from planner.edge_costs import EdgeCosts
 from policy import atomic_write, load_policy
 
 
-
 def incoming_probes(journal: Path, layout) -> tuple[np.ndarray, np.ndarray]:
     """Probes (nx, ny) that came into each archive cell, and those of them that succeeded."""
     nx, ny = layout.resolution

@@ -26,7 +26,6 @@ from envs.validation import check_args
 from policy import atomic_write, read_policy_meta
 
 
-
 @dataclass
 class Args:
     ckpt: str = "results/policy.safetensors"

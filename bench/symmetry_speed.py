@@ -27,7 +27,6 @@ from envs.validation import check_args
 from policy import atomic_write, load_policy
 
 
-
 @dataclass
 class Args:
     ckpt: str = "results/policy.safetensors"

@@ -34,7 +34,6 @@ from route_following import Route, evaluate_routes
 from policy import atomic_write, load_policy
 
 
-
 @dataclass
 class Args:
     ckpt: str = "results/policy.safetensors"

@@ -251,6 +251,8 @@ def test_random_policies_draw_fresh_networks_and_resume_to_the_same_archive(tiny
         np.testing.assert_array_equal(whole[k], split[k])
     # no variation: every elite is a network as drawn, LeCun-uniform weights and zero biases
     pol = MLPPolicies()
-    first_bias = whole["solutions"][:, 29 * 128:29 * 128 + 128]
-    assert np.all(first_bias == 0) and np.abs(whole["solutions"][:, :29 * 128]).max() <= np.sqrt(3 / 29)
-    assert len({s.tobytes() for s in whole["solutions"]}) == len(whole["solutions"]) and pol.dim == whole["solutions"].shape[1]
+    i, o = pol.layers[0]                   # the first layer: weight (i, o) row-major, then bias (o,)
+    first_weight, first_bias = whole["solutions"][:, :i * o], whole["solutions"][:, i * o:i * o + o]
+    assert (i, o) == (29, 128) and pol.dim == whole["solutions"].shape[1]
+    assert np.all(first_bias == 0) and np.abs(first_weight).max() <= np.sqrt(3 / i)
+    assert len({s.tobytes() for s in whole["solutions"]}) == len(whole["solutions"])
